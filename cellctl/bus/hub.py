@@ -1,0 +1,104 @@
+"""The LCM TCP hub (`lcm.lcm.TCPService` from the lcm wheel's lcm.jar), bound to loopback use.
+
+Clients connect with `tcpq://127.0.0.1:PORT`. This keeps development, demos and
+tests off the machine's network: nothing is multicast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+log = logging.getLogger("hub")
+
+
+def lcm_jar() -> Path:
+    import lcm
+
+    jar = Path(lcm.__file__).resolve().parent.parent / "share" / "java" / "lcm.jar"
+    if not jar.exists():
+        raise FileNotFoundError(f"lcm.jar not found at {jar}: reinstall the lcm wheel")
+    return jar
+
+
+def java_binary() -> str:
+    java = shutil.which("java")
+    if not java:
+        raise FileNotFoundError("no Java runtime on PATH: `make venv` installs default-jre-headless")
+    return java
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for_port(port: int, timeout_s: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise TimeoutError(f"LCM TCP hub did not listen on 127.0.0.1:{port} within {timeout_s} s")
+
+
+class Hub:
+    """A TCP hub child process; use as a context manager."""
+
+    def __init__(self, port: int | None = None) -> None:
+        self.port = port or free_port()
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    @property
+    def url(self) -> str:
+        return f"tcpq://127.0.0.1:{self.port}"
+
+    def start(self) -> Hub:
+        cmd = [java_binary(), "-Xmx256m", "-cp", str(lcm_jar()), "lcm.lcm.TCPService",
+               str(self.port)]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                     start_new_session=True)
+        wait_for_port(self.port)
+        log.info("LCM TCP hub listening on %s", self.url)
+        return self
+
+    def stop(self) -> None:
+        if self.proc and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.proc = None
+
+    def __enter__(self) -> Hub:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--port", type=int, default=int(os.environ.get("CELLCTL_HUB_PORT", 7700)))
+
+
+def run(args: argparse.Namespace) -> int:
+    hub = Hub(args.port).start()
+    print(f"export LCM_DEFAULT_URL={hub.url}", flush=True)
+    signal.signal(signal.SIGTERM, lambda *_: hub.stop())
+    try:
+        assert hub.proc is not None
+        return hub.proc.wait()
+    finally:
+        hub.stop()
