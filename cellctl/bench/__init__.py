@@ -1,0 +1,1 @@
+"""Benchmarks: each prints its figures and, with --json FILE, writes them."""
