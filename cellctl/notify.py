@@ -7,6 +7,7 @@ NOTIFY_SOCKET every call is a no-op, so processes run the same outside systemd.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import time
@@ -30,10 +31,8 @@ class SystemdNotifier:
     def send(self, state: str) -> None:
         if self._sock is None:
             return
-        try:
+        with contextlib.suppress(OSError):  # systemd went away: nothing to tell it
             self._sock.sendto(state.encode(), self._address)
-        except OSError:
-            pass  # systemd went away; nothing useful to do about it here
 
     def ready(self, status: str = "") -> None:
         self.send("READY=1" + (f"\nSTATUS={status}" if status else ""))

@@ -31,7 +31,8 @@ def lcm_jar() -> Path:
 def java_binary() -> str:
     java = shutil.which("java")
     if not java:
-        raise FileNotFoundError("no Java runtime on PATH: `make venv` installs default-jre-headless")
+        raise FileNotFoundError(
+            "no Java runtime on PATH: `make venv` installs default-jre-headless")
     return java
 
 

@@ -1,0 +1,1 @@
+"""Durable data: every grasp is a labelled sample in an SQLite store."""

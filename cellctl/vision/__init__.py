@@ -1,0 +1,1 @@
+"""Images: frames on the wire, patches, tray finding, depth filling, model inputs."""
