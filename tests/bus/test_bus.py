@@ -1,0 +1,91 @@
+"""The bus delivers typed messages, survives garbage, and crosses processes via the hub."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from cellctl.bus import Bus
+from cellctl.msgs import cell_state_t, order_t
+from cellctl.notify import SystemdNotifier
+
+
+def test_garbage_and_wrong_types_are_counted_not_raised(memq_bus: Bus) -> None:
+    got: list[str] = []
+    memq_bus.subscribe("CELL_STATE", cell_state_t, lambda ch, m: got.append(m.state))
+    wrong = order_t()
+    memq_bus.publish("CELL_STATE", wrong)          # another type on the channel
+    memq_bus.publish_raw("CELL_STATE", b"\x00\x01garbage")
+    state = cell_state_t()
+    state.state = "HOME"
+    memq_bus.publish("CELL_STATE", state)
+    memq_bus.drain(0.2)
+    assert got == ["HOME"]
+    assert memq_bus.rejected == 2
+    assert "does not decode" in memq_bus.last_rejection
+
+
+def test_handler_exception_does_not_stop_the_loop(memq_bus: Bus) -> None:
+    calls: list[int] = []
+
+    def handler(ch: str, msg: cell_state_t) -> None:
+        calls.append(1)
+        raise RuntimeError("boom")
+
+    memq_bus.subscribe("X", cell_state_t, handler)
+    memq_bus.publish("X", cell_state_t())
+    memq_bus.publish("X", cell_state_t())
+    memq_bus.drain(0.2)
+    assert len(calls) == 2
+
+
+@pytest.mark.hub
+def test_messages_cross_processes_through_the_hub(hub) -> None:
+    bus = Bus(hub.url)
+    got: list[int] = []
+    bus.subscribe("PING", cell_state_t, lambda ch, m: got.append(m.cycle))
+    child = textwrap.dedent(f"""
+        import time
+        from cellctl.bus import Bus
+        from cellctl.msgs import cell_state_t
+        bus = Bus("{hub.url}")
+        time.sleep(0.3)
+        for i in range(5):
+            m = cell_state_t(); m.cycle = i
+            bus.publish("PING", m)
+        time.sleep(0.3)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", child])
+    assert bus.spin_until(lambda: len(got) == 5, 20.0)
+    proc.wait(10)
+    assert got == [0, 1, 2, 3, 4]
+
+
+def test_systemd_notify_datagrams(tmp_path, monkeypatch) -> None:
+    path = str(tmp_path / "notify.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(path)
+    monkeypatch.setenv("NOTIFY_SOCKET", path)
+    monkeypatch.setenv("WATCHDOG_USEC", "2000000")
+    notifier = SystemdNotifier()
+    assert notifier.enabled and notifier.watchdog_interval_s == 1.0
+    notifier.ready("idle")
+    notifier.watchdog()
+    notifier.watchdog()  # within the interval: not sent again
+    server.settimeout(1)
+    assert server.recv(100) == b"READY=1\nSTATUS=idle"
+    assert server.recv(100) == b"WATCHDOG=1"
+    server.settimeout(0.1)
+    with pytest.raises(TimeoutError):
+        server.recv(100)
+
+
+def test_notify_is_silent_without_systemd(monkeypatch) -> None:
+    monkeypatch.delenv("NOTIFY_SOCKET", raising=False)
+    notifier = SystemdNotifier()
+    assert not notifier.enabled
+    notifier.ready()  # no socket, no error
