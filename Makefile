@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-APT_PACKAGES := default-jre-headless graphviz
+APT_PACKAGES := default-jre-headless graphviz default-jdk-headless default-jre xvfb imagemagick
 
 .PHONY: demo test venv system-deps lcmtypes check-lcmtypes lint spy diagram bench clean
 
@@ -18,11 +18,16 @@ test: $(STAMP)
 
 venv: $(STAMP)
 
-# Debian packages: a Java runtime for the LCM TCP hub and lcm-spy, Graphviz for the FSM diagram.
+# Debian packages: a Java runtime for the LCM TCP hub and lcm-spy, Graphviz for the FSM diagram,
+# a JDK (javac, jar) for lcm-spy's message jar, a full JRE (AWT) for the lcm-spy window, Xvfb and ImageMagick for its screenshot test.
 system-deps:
 	@missing=""; \
 	command -v java >/dev/null || missing="$$missing default-jre-headless"; \
 	command -v dot >/dev/null || missing="$$missing graphviz"; \
+	command -v javac >/dev/null || missing="$$missing default-jdk-headless"; \
+	ls /usr/lib/jvm/*/lib/libawt_xawt.so >/dev/null 2>&1 || missing="$$missing default-jre"; \
+	command -v Xvfb >/dev/null || missing="$$missing xvfb"; \
+	command -v import >/dev/null || missing="$$missing imagemagick"; \
 	if [ -n "$$missing" ]; then \
 	  echo "installing Debian packages:$$missing"; \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \

@@ -36,6 +36,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "report": ("cellctl.ops.report", "summarise a run from its LCM log alone"),
     "soak": ("cellctl.ops.soak", "run the simulated cell for many cycles under random faults"),
     "status": ("cellctl.ops.status", "live health of a running cell in the terminal"),
+    "logger": ("cellctl.ops.logger", "record every LCM channel to rotating log files"),
 }
 
 

@@ -20,6 +20,9 @@ SIM_TRUTH = "SIM_TRUTH"
 SIM_FAULT = "SIM_FAULT"
 SIM_ORACLE_REQUEST = "SIM_ORACLE_REQUEST"
 SIM_ORACLE_RESPONSE = "SIM_ORACLE_RESPONSE"
+# the simulator's camera "SDK": the camera bridge's sim backend triggers and receives here
+SIM_CAMERA_TRIGGER = "SIM_CAMERA_TRIGGER"   # camera_trigger_t
+SIM_CAMERA_FRAME = "SIM_CAMERA_FRAME"       # rgbd_frame_t
 
 TRAYS = ("a", "b")
 

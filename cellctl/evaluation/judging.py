@@ -3,11 +3,15 @@
 - Targets: mean - std, mean, mean + std of the grasp masses of the 1000-sample training
   set (the paper, Sec. VI-B), rounded to whole grams because the scales read whole grams
   and the paper's targets are whole grams (coffee 17/22/27 g, rice 45/60/75 g).
-- Tolerance in grams: ceil(tol x target), the gram figures in the paper's column headers
-  (coffee 22 g: 5 % -> 2 g, 10 % -> 3 g; rice 75 g: 5 % -> 4 g, 10 % -> 8 g).
-- Success: |scale-measured grasp mass - target| <= tolerance in grams, where the
-  measured mass is what the scales show (whole grams). The planner's prediction never
-  enters the judgement: `judge` takes only the measured mass.
+- Success (`judge`): the paper's formula |measured - target| / target <= tol, by the
+  controller's own `decisions.success`, so a served order and an evaluation attempt are
+  judged alike. The measured mass is the controller's grasped mass from the two scales
+  (whole-gram readings; the mean of the pick tray's drop and the place tray's gain).
+  The planner's prediction never enters the judgement: `judge` takes only the measurement.
+- The paper's column headers give gram tolerances that are ceil(tol x target) (coffee
+  22 g: 5 % -> 2 g, 10 % -> 3 g; rice 75 g: 5 % -> 4 g), more lenient than the formula in
+  its text (22 g at 5 % is 1.1 g). We judge by the formula and also report the header
+  rule (`judge_header`) so both readings of the paper can be compared.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from cellctl.controller import decisions
 
 TARGET_LABELS = ("mean-std", "mean", "mean+std")
 
@@ -57,16 +63,31 @@ def paper_targets(food: str) -> list[Target]:
     return [Target(label, g) for label, g in zip(labels, grams, strict=True)]
 
 
-def tolerance_g(target_g: float, tol_pct: float) -> float:
-    """The tolerance in whole grams: ceil(tol x target), as in the paper's headers."""
-    if target_g <= 0 or tol_pct <= 0:
+def _check(target_g: float, tol_pct: float) -> None:
+    if not (target_g > 0 and tol_pct > 0):
         raise ValueError(f"target and tolerance must be positive, got {target_g} g, {tol_pct} %")
+
+
+def tolerance_g(target_g: float, tol_pct: float) -> float:
+    """The band half-width of the paper's formula: tol x target, in grams."""
+    _check(target_g, tol_pct)
+    return round(target_g * tol_pct / 100.0, 6)
+
+
+def header_tolerance_g(target_g: float, tol_pct: float) -> float:
+    """The gram tolerance of the paper's column headers: ceil(tol x target)."""
     # round first so 5 % of 60 g (3.0000000000000004) stays 3 g
-    return float(math.ceil(round(target_g * tol_pct / 100.0, 6)))
+    return float(math.ceil(tolerance_g(target_g, tol_pct)))
 
 
 def judge(measured_g: float, target_g: float, tol_pct: float) -> bool:
-    """Success of one attempt from the scale-measured grasp mass alone."""
+    """Success of one attempt from the scale-measured grasp mass alone (paper's formula)."""
+    _check(target_g, tol_pct)
+    return bool(decisions.success(measured_g, target_g, tol_pct))
+
+
+def judge_header(measured_g: float, target_g: float, tol_pct: float) -> bool:
+    """Success by the paper's header tolerances (ceil grams)."""
     if not math.isfinite(measured_g):
         return False
-    return abs(measured_g - target_g) <= tolerance_g(target_g, tol_pct) + 1e-9
+    return abs(measured_g - target_g) <= header_tolerance_g(target_g, tol_pct) + 1e-9

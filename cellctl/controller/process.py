@@ -1,0 +1,127 @@
+"""`cellctl controller`: the cell controller process.
+
+The main loop: drain LCM, tick the FSM, publish cell_state_t (5 Hz and on every
+transition), heartbeat, systemd READY / WATCHDOG / STATUS. The process always starts in
+IDLE; `--mode` on the command line is an operator's explicit START at launch (the systemd
+unit does not pass it, so a restarted controller never moves by itself).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+from pathlib import Path
+
+from cellctl.bus import Bus
+from cellctl.bus.health import Heartbeat
+from cellctl.controller.config import ConfigError, load_cell, load_controller
+from cellctl.controller.controller import Controller
+from cellctl.msgs import device_health_t
+from cellctl.notify import SystemdNotifier
+
+log = logging.getLogger("controller")
+
+
+def default_state_dir() -> Path:
+    if os.environ.get("CELLCTL_STATE_DIR"):
+        return Path(os.environ["CELLCTL_STATE_DIR"])
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "cellctl"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--url", default=None, help="LCM URL (default: $LCM_DEFAULT_URL)")
+    parser.add_argument("--config", default=None, help="controller.toml (default: packaged)")
+    parser.add_argument("--cell", default=None, help="cell.toml geometry (default: packaged)")
+    parser.add_argument("--store", default=None,
+                        help="sample store (default: $CELLCTL_DATA_DIR/samples.db or the state "
+                             "directory)")
+    parser.add_argument("--state-dir", default=None,
+                        help="where the replay-protection state lives "
+                             "(default: $CELLCTL_STATE_DIR or ~/.local/state/cellctl)")
+    parser.add_argument("--food", default=None, help="food of a collect run (default: config)")
+    parser.add_argument("--mode", choices=("collect", "serve"), default=None,
+                        help="start this run at launch (an explicit operator START)")
+    parser.add_argument("--cycles", type=int, default=0,
+                        help="with --mode collect: cycles to run (0: until stopped)")
+    parser.add_argument("--exit-when-idle", action="store_true",
+                        help="with --mode: exit once the run has finished (for scripts, demos)")
+    parser.add_argument("--seed", type=int, default=None, help="random seed of grasp points")
+
+
+class ControllerProcess:
+    def __init__(self, args: argparse.Namespace) -> None:
+        config = load_controller(args.config)
+        if args.food:
+            import dataclasses
+
+            config = dataclasses.replace(config, food=args.food)
+        geometry = load_cell(args.cell)
+        state_dir = Path(args.state_dir) if args.state_dir else default_state_dir()
+        if args.store:
+            store = Path(args.store)
+        elif os.environ.get("CELLCTL_DATA_DIR"):
+            store = Path(os.environ["CELLCTL_DATA_DIR"]) / "samples.db"
+        else:
+            store = state_dir / "samples.db"
+        self.bus = Bus(args.url)
+        self.controller = Controller(self.bus, config, geometry, store_path=store,
+                                     state_dir=state_dir, seed=args.seed)
+        self.heartbeat = Heartbeat(self.bus, "controller", "fsm")
+        self.notifier = SystemdNotifier()
+        self.tick_s = 1.0 / config.tick_hz
+        self.running = True
+        self.args = args
+        log.info("controller on %s, samples to %s, replay state in %s",
+                 self.bus.url or "the LCM default URL", store, state_dir)
+
+    def status_line(self) -> str:
+        c = self.controller
+        return (f"{c.state} cycle {c.cell.cycle_count}, {c.cell.samples_stored} samples, "
+                f"{c.cell.faults} faults: {c.fsm.reason}")[:200]
+
+    def loop(self) -> int:
+        c = self.controller
+        self.notifier.ready(self.status_line())
+        self.heartbeat.set(device_health_t.OK, "running")
+        c.publish_state()
+        if self.args.mode:
+            if self.args.mode == "serve" and not c.cell.orders:
+                log.error("--mode serve needs orders: send them with `cellctl order serve`")
+                return 2
+            c.commands.start(self.args.mode, self.args.cycles, "started from the command line")
+        last_status = ""
+        while self.running:
+            self.bus.drain(self.tick_s)
+            c.tick()
+            health = device_health_t.FAULT if c.state in ("FAULT", "ESTOP") else device_health_t.OK
+            self.heartbeat.set(health, f"{c.state}: {c.fsm.reason}"[:200])
+            self.heartbeat.tick()
+            self.notifier.watchdog()
+            line = self.status_line()
+            if line != last_status:
+                self.notifier.status(line)
+                last_status = line
+            if self.args.exit_when_idle and self.args.mode and c.state == "IDLE":
+                log.info("run finished, exiting as asked (--exit-when-idle)")
+                c.publish_state()
+                break
+        self.notifier.stopping()
+        return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        proc = ControllerProcess(args)
+    except ConfigError as exc:
+        log.error("%s", exc)
+        return 2
+
+    def stop(*_: object) -> None:
+        proc.running = False
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    return proc.loop()

@@ -1,0 +1,95 @@
+"""PLAN: where to grasp. collect: a uniform random point of the pick tray (minus the edge
+margin). serve: ask the planner with the order's target and rule, the pick tray's corner
+pixels and the filled frame (request id, timeout, retry)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cellctl.controller.context import Cell
+from cellctl.controller.decisions import grasp_height, insertion_z, random_grasp_point
+from cellctl.controller.devices import DONE, FAILED
+from cellctl.controller.states.base import StateWork, Step
+from cellctl.msgs import plan_request_t
+from cellctl.vision.frames import encode_frame
+
+
+class Plan(StateWork):
+    name = "PLAN"
+
+    def on_enter(self, cell: Cell) -> None:
+        self.request = None
+        self.ids: list[int] = []
+        assert cell.run is not None and cell.cycle is not None
+        if cell.run.mode == "serve":
+            self._ask_planner(cell)
+
+    def _ask_planner(self, cell: Cell) -> None:
+        cycle, order = cell.cycle, cell.order
+        assert cycle is not None and cycle.frame is not None and cycle.pick_tray is not None
+        assert order is not None
+        region = cycle.regions[cycle.pick_tray]
+        frame_msg = encode_frame(cycle.frame, utime=cell.clock.utime())
+
+        def build(request_id: int) -> plan_request_t:
+            msg = plan_request_t()
+            msg.utime = cell.clock.utime()
+            msg.request_id = request_id
+            msg.food = order.food
+            msg.rule = order.rule
+            msg.target_g = order.target_g
+            msg.window_g = cell.config.window_g
+            msg.stride_px = 0
+            msg.pick_tray = 0 if cycle.pick_tray == "a" else 1
+            msg.tray_corners_px = [[float(c) for c in row] for row in region.corners_px]
+            msg.frame = frame_msg
+            return msg
+
+        t, r = cell.config.timeouts, cell.config.retries
+        self.request, self.ids = cell.devices.planner.request(
+            f"plan for {order.target_g:g} g ({order.rule})", build, t.planner_s, r.planner)
+
+    def run(self, cell: Cell) -> Step | None:
+        cycle = cell.cycle
+        assert cycle is not None and cycle.frame is not None and cycle.pick_tray is not None
+        region = cycle.regions[cycle.pick_tray]
+        margin = cell.geometry.edge_margin_mm
+        if self.request is None:
+            x, y = random_grasp_point(cell.rng, region, margin)
+            cycle.rule = "random"
+            how = "random grasp point"
+        else:
+            outcome = self.request.poll()
+            if outcome == FAILED:
+                answered = self.ids and self.ids[-1] in cell.devices.planner.responses
+                if cell.config.planner_error == "abort_order" and answered and cell.orders:
+                    dropped = cell.orders.popleft()
+                    return Step("abort", f"{self.request.reason}; order {dropped.order_id} "
+                                         "dropped as configured")
+                return Step("fault", self.request.reason)
+            if outcome != DONE:
+                return None
+            resp = cell.devices.planner.responses[self.ids[-1]]
+            x, y = float(resp.x_mm), float(resp.y_mm)
+            if not (math.isfinite(x) and math.isfinite(y)) or not region.contains(x, y):
+                return Step("fault", f"the planner chose ({x:.1f}, {y:.1f}) mm, outside tray "
+                                     f"{cycle.pick_tray}: refusing to grasp there")
+            order = cell.order
+            assert order is not None
+            cycle.predicted_g, cycle.uncertainty = float(resp.predicted_g), float(resp.uncertainty)
+            cycle.target_g, cycle.rule = order.target_g, order.rule
+            how = (f"planner ({order.rule}) predicts {resp.predicted_g:.1f} g "
+                   f"for a {order.target_g:g} g target")
+        try:
+            surface = grasp_height(cycle.frame, x, y)
+        except ValueError as exc:
+            return Step("fault", f"cannot grasp at ({x:.1f}, {y:.1f}) mm: {exc}")
+        u, v = cycle.frame.mm_to_px(x, y)
+        cycle.x_mm, cycle.y_mm = x, y
+        cycle.u_px, cycle.v_px = float(np.asarray(u)), float(np.asarray(v))
+        cycle.z_mm = insertion_z(surface, cell.geometry.grasp_depth_mm,
+                                 cell.config.min_grasp_z_mm)
+        return Step("planned", f"{how}: grasp tray {cycle.pick_tray} at ({x:.0f}, {y:.0f}) mm, "
+                               f"surface {surface:.0f} mm, insert to {cycle.z_mm:.0f} mm")

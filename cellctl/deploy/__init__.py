@@ -1,0 +1,1 @@
+"""Deployment: the process table, systemd units, installation."""

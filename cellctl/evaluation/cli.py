@@ -1,0 +1,118 @@
+"""`cellctl eval`: the paper's Table I/II on the simulated cell.
+
+    cellctl eval --food coffee --sizes 50,100,200,500,1000 \
+        --methods random,baseline,ee,ee-oof,rnd,oracle,oracle-u --attempts 50 --seeds 3 \
+        --json results/coffee.json
+
+Prints the table in the paper's layout and the wall time. Interrupt it and run the same
+command again: collections, trained bundles and finished cells in --workdir are reused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import time
+from pathlib import Path
+
+from cellctl.evaluation.harness import ALL_METHODS, EvalConfig, Evaluation, food_key
+from cellctl.evaluation.records import write_records
+from cellctl.evaluation.table import format_table
+
+log = logging.getLogger("eval")
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers, got {text!r}"
+                                         ) from exc
+    if not values or any(v <= 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected positive whole numbers, got {text!r}")
+    return values
+
+
+def _methods(text: str) -> list[str]:
+    values = [v.strip() for v in text.split(",") if v.strip()]
+    unknown = [v for v in values if v not in ALL_METHODS]
+    if unknown or not values:
+        raise argparse.ArgumentTypeError(f"unknown method(s) {', '.join(unknown) or '(none)'}; "
+                                         f"known: {', '.join(ALL_METHODS)}")
+    return values
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The command that reproduces this run (for docs/results.md)."""
+    parts = ["cellctl eval"] + [f"--food {f}" for f in args.food]
+    parts += [f"--sizes {','.join(map(str, args.sizes))}", f"--methods {','.join(args.methods)}",
+              f"--attempts {args.attempts}", f"--seeds {args.seeds}"]
+    if args.first_seed:
+        parts.append(f"--first-seed {args.first_seed}")
+    if args.targets != "data":
+        parts.append(f"--targets {args.targets}")
+    if args.collect != 1300 or args.train_pool != 1000:
+        parts.append(f"--collect {args.collect} --train-pool {args.train_pool}")
+    if args.json is not None:
+        parts.append(f"--json {args.json}")
+    return " ".join(parts)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--food", action="append", required=True,
+                        help="food profile (built-in name or .toml path); repeat for several")
+    parser.add_argument("--sizes", type=_int_list, default=[50, 100, 200, 500, 1000],
+                        help="training-set sizes, comma-separated (default 50,100,200,500,1000)")
+    parser.add_argument("--methods", type=_methods, default=list(ALL_METHODS),
+                        help="selection rules, comma-separated (default: all seven)")
+    parser.add_argument("--attempts", type=int, default=50, help="attempts per cell (default 50)")
+    parser.add_argument("--seeds", type=int, default=3, help="number of seeds (default 3)")
+    parser.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    parser.add_argument("--json", type=Path, default=None, help="write the records here")
+    parser.add_argument("--workdir", type=Path, default=Path("eval_runs"),
+                        help="collections, bundles and finished cells (resume from here)")
+    parser.add_argument("--targets", choices=("data", "paper"), default="data",
+                        help="data: mean-std, mean, mean+std of the 1000 training grasps "
+                             "(default); paper: the paper's fixed targets in grams")
+    parser.add_argument("--collect", type=int, default=1300,
+                        help="random grasps collected per food and seed (default 1300)")
+    parser.add_argument("--train-pool", type=int, default=1000,
+                        help="of which the first N are the training pool (default 1000)")
+    parser.add_argument("--report", type=Path, default=None,
+                        help="write plots and Markdown tables (ours / the paper's) here")
+    parser.add_argument("--no-ci", action="store_true", help="print rates without intervals")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(int(os.environ.get("CELLCTL_EVAL_THREADS", "1")))
+    try:
+        cfg = EvalConfig(foods=args.food, sizes=args.sizes, methods=args.methods,
+                         attempts=args.attempts, seeds=args.seeds, first_seed=args.first_seed,
+                         collect_n=args.collect, train_n=args.train_pool, targets=args.targets,
+                         workdir=args.workdir, progress=not args.no_progress)
+    except ValueError as exc:
+        log.error("cannot evaluate: %s", exc)
+        return 2
+    t0 = time.perf_counter()
+    records, meta = Evaluation(cfg).run()
+    wall = time.perf_counter() - t0
+    for spec in cfg.foods:
+        print(format_table(records, food_key(spec), with_ci=not args.no_ci))
+    if args.json is not None:
+        meta["wall_s"] = wall
+        write_records(args.json, records, meta)
+        print(f"wrote {len(records)} records to {args.json}")
+    if args.report is not None:
+        from cellctl.evaluation.report import write_report
+
+        tables = write_report(records, meta, args.report, command_line(args))
+        print(f"wrote plots and tables to {tables.parent}")
+    timings = ", ".join(f"{k} {v:.0f} s" for k, v in meta["timings"].items() if k != "wall_s")
+    print(f"wall time {wall:.0f} s ({wall / 60:.1f} min) for {len(cfg.foods)} food(s); "
+          f"{timings}")
+    return 0

@@ -1,0 +1,89 @@
+"""The learning side as the harness calls it: one bundle per (food, size, seed), the planner.
+
+`ensure_bundle` trains on the first `size` samples of the collection (nested subsets:
+the 50 are in the 100, ... as the paper partitions its 1000) and reuses a bundle that is
+already there. `plan` asks the planner for one grasp point on the filled frame; the oracle
+rules get the plant's noise-free expectation for the current pick tray.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger("eval.learning")
+
+
+def bundle_version(bundle_dir: Path) -> str:
+    import json
+
+    meta = json.loads((Path(bundle_dir) / "bundle.json").read_text())
+    return str(meta.get("version", ""))
+
+
+def _bundle_ok(bundle_dir: Path, size: int) -> bool:
+    from models.bundle import BundleError, load_bundle
+
+    if not (Path(bundle_dir) / "bundle.json").exists():
+        return False
+    try:
+        bundle = load_bundle(bundle_dir)
+    except BundleError as exc:
+        log.warning("retraining: the bundle in %s does not load (%s)", bundle_dir, exc)
+        return False
+    return int(bundle.meta.get("sizes", {}).get("samples", -1)) == size
+
+
+def ensure_bundle(db: Path, food: str, size: int, out_dir: Path, seed: int,
+                  options: dict[str, Any] | None = None) -> Path:
+    """The bundle trained on the first `size` usable samples (the learning side's own
+    dataset and bundle writer); trained only when it is not there yet."""
+    out_dir = Path(out_dir)
+    if _bundle_ok(out_dir, size):
+        return out_dir
+    from cellctl.data.store import SampleStore
+    from cellctl.training.bundle import write_bundle
+    from cellctl.training.dataset import load_dataset
+    from cellctl.training.pipeline import TrainConfig, train_models
+
+    options = dict(options or {})
+    with SampleStore(db) as store:
+        data = load_dataset(store, food, size)
+    cfg = TrainConfig(seed=seed, progress=options.pop("progress", False), **options)
+    log.info("training %s on %d samples (seed %d)", food, size, seed)
+    result = train_models(data.rgb, data.height, data.mass, cfg)
+    write_bundle(out_dir, result, food, data.mass, data.dataset_hash, data.ids, seed,
+                 source=f"cellctl eval ({db})")
+    return out_dir
+
+
+def load_planner(bundle_dir: Path, edge_margin_mm: float):
+    from cellctl.planner.planner import Planner
+    from models.bundle import load_bundle
+
+    bundle = load_bundle(bundle_dir)
+    return Planner({bundle.food: bundle}, edge_margin_mm=edge_margin_mm)
+
+
+def oracle_planner(edge_margin_mm: float):
+    """A planner for the oracle rules alone (no learned model needed)."""
+    from cellctl.planner.planner import Planner
+
+    return Planner(None, edge_margin_mm=edge_margin_mm)
+
+
+def plan(planner, frame, region, target_g: float, rule: str, sim, tray: int,
+         rng: np.random.Generator, window_g: float):
+    """One planned grasp point (the paper's 45 x 20 grid, >= 900 candidates); the oracle
+    rules score candidates with the plant's noise-free expectation for the pick tray."""
+    depth = float(sim.geometry.grasp_depth_mm)
+
+    def oracle(pick_tray: int, xs: np.ndarray, ys: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        return sim.expected_mass(pick_tray, np.asarray(xs, float), np.asarray(ys, float), depth)
+
+    return planner.plan(frame, region, target_g, rule, window_g=window_g, pick_tray=tray,
+                        oracle=oracle, rng=rng)

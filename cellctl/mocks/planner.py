@@ -1,0 +1,67 @@
+"""A mock planner: answers each plan request with a point inside the pick tray's corners."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cellctl.bus import channels as ch
+from cellctl.mocks.base import MockDevice
+from cellctl.msgs import plan_request_t, plan_response_t
+
+
+class MockPlanner(MockDevice):
+    name = "planner"
+    latency_s = 0.05
+    period_s = 1e9
+    margin_px = 40.0
+
+    def __init__(self, bus, clock, world) -> None:
+        super().__init__(bus, clock, world)
+        self.pending: list[tuple[float, plan_request_t, str]] = []
+        self.requests: list[plan_request_t] = []
+        bus.subscribe(ch.PLAN_REQUEST, plan_request_t, self._on_request)
+
+    def _on_request(self, _channel: str, msg: plan_request_t) -> None:
+        self.requests.append(msg)
+        count = self.world.count_op(self.name, "request")
+        rule = self.world.op_fault(self.name, "request", count)
+        fault = rule.fault if rule else ""
+        if fault == "silent":
+            return
+        self.pending.append((self.clock.monotonic() + self.latency_s, msg, fault))
+
+    def step(self, now: float) -> None:
+        due = [p for p in self.pending if p[0] <= now]
+        self.pending = [p for p in self.pending if p[0] > now]
+        for _, req, fault in due:
+            if fault == "garbage":
+                self.bus.publish_raw(ch.PLAN_RESPONSE, b"\xff\xfe not a plan response")
+                continue
+            self.bus.publish(ch.PLAN_RESPONSE, self.answer(req, fault))
+
+    def answer(self, req: plan_request_t, fault: str = "") -> plan_response_t:
+        resp = plan_response_t()
+        resp.utime = self.clock.utime()
+        resp.request_id = req.request_id
+        if fault == "error":
+            resp.ok = False
+            resp.error = f"no model bundle for food {req.food!r}"
+            return resp
+        corners = np.array(req.tray_corners_px, np.float64)
+        lo, hi = corners.min(axis=0) + self.margin_px, corners.max(axis=0) - self.margin_px
+        u, v = self.world.rng.uniform(lo, hi)
+        if fault == "outside":
+            u, v = corners.min(axis=0) - 30.0
+        f = req.frame
+        resp.ok = True
+        resp.u_px, resp.v_px = float(u), float(v)
+        resp.x_mm = float(f.origin_x_mm + u * f.mm_per_px)
+        resp.y_mm = float(f.origin_y_mm + v * f.mm_per_px)
+        resp.predicted_g = req.target_g
+        resp.uncertainty = 0.5
+        resp.uncertainty_kind = "none"
+        resp.n_candidates = 900
+        resp.n_in_window = 12
+        resp.model_version = "mock"
+        resp.latency_ms = self.latency_s * 1000.0
+        return resp

@@ -1,0 +1,67 @@
+"""`cellctl mock`: every mock device (scales, gripper, gantry, camera, planner) as one process
+on the bus, optionally following a fault script (see cellctl.mocks.script)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+
+from cellctl.bus import Bus
+from cellctl.bus.health import Heartbeat
+from cellctl.controller.clock import Clock
+from cellctl.controller.config import ConfigError, load_cell
+from cellctl.mocks.cell import MockCell
+from cellctl.mocks.script import ScriptError, load_script, load_world
+from cellctl.msgs import device_health_t
+
+log = logging.getLogger("mock")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--url", default=None, help="LCM URL (default: $LCM_DEFAULT_URL)")
+    parser.add_argument("--script", default=None, help="fault script (TOML, [[rule]] tables)")
+    parser.add_argument("--cell", default=None, help="cell.toml geometry (default: packaged)")
+    parser.add_argument("--tray-a-g", type=float, default=None, help="food in tray a at start")
+    parser.add_argument("--tray-b-g", type=float, default=None, help="food in tray b at start")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        geometry = load_cell(args.cell)
+        rules = load_script(args.script) if args.script else []
+        world = load_world(args.script) if args.script else {}
+    except (ConfigError, ScriptError) as exc:
+        log.error("%s", exc)
+        return 2
+    if args.tray_a_g is not None:
+        world["tray_a_g"] = args.tray_a_g
+    if args.tray_b_g is not None:
+        world["tray_b_g"] = args.tray_b_g
+    world.setdefault("seed", args.seed)
+    bus = Bus(args.url)
+    clock = Clock()
+    try:
+        cell = MockCell(bus, clock, geometry, rules, **world)
+    except TypeError as exc:
+        log.error("script [world] table: %s", exc)
+        return 2
+    heartbeat = Heartbeat(bus, "mock", "all mock devices")
+    heartbeat.set(device_health_t.OK, f"{len(rules)} fault rule(s)")
+    running = True
+
+    def stop(*_: object) -> None:
+        nonlocal running
+        running = False
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    log.info("mock devices on %s with %d fault rule(s); tray a %.0f g, tray b %.0f g",
+             bus.url or "the LCM default URL", len(rules), cell.world.mass["a"],
+             cell.world.mass["b"])
+    while running:
+        bus.drain(0.005)
+        cell.tick()
+        heartbeat.tick()
+    return 0

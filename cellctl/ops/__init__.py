@@ -1,0 +1,1 @@
+"""Operations: running, watching, recording and replaying the cell."""

@@ -1,0 +1,188 @@
+"""`Planner`: candidates -> scorers -> selection rule, in-process.
+
+The planner process (`cellctl planner`) and the evaluation harness both call
+`Planner.plan(frame, tray_region, target_g, rule, ...)`. A request it cannot serve raises
+`PlanError` with the reason in words; nothing is guessed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cellctl.planner.candidates import Candidates, candidates_for
+from cellctl.planner.scorers import ModelScorer, OracleFn, OracleScorer, ScoreContext, ScoreSet
+from cellctl.planner.selection import RULES
+from cellctl.vision.frames import Frame
+from cellctl.vision.inputs import fill_remaining_holes
+from models.bundle import Bundle
+from models.fcn import CENTRE_PX
+
+DEFAULT_WINDOW_G = 0.5
+DEFAULT_MARGIN_MM = 35.0
+REGION_PAD_PX = CENTRE_PX + 5   # image kept around the tray: every candidate's whole patch
+
+
+class PlanError(ValueError):
+    """A plan request that cannot be served; the message says why, for the error reply."""
+
+
+@dataclass
+class Plan:
+    u_px: float
+    v_px: float
+    x_mm: float
+    y_mm: float
+    predicted_g: float
+    uncertainty: float
+    uncertainty_kind: str
+    n_candidates: int
+    n_in_window: int
+    outside_window: bool
+    model_version: str
+    latency_ms: float
+    rule: str
+    target_g: float
+    window_g: float
+    candidates: Candidates | None = None
+    scores: ScoreSet | None = None
+    region: tuple[int, int] = (0, 0)
+    extra: dict = field(default_factory=dict)
+
+
+def tray_corners(tray_region) -> np.ndarray:
+    """TrayRegion (cellctl.vision.aruco), or 4 x 2 corners clockwise from top-left."""
+    corners = getattr(tray_region, "corners_px", tray_region)
+    c = np.asarray(corners, np.float64)
+    if c.shape != (4, 2) or not np.all(np.isfinite(c)):
+        raise PlanError(f"tray region must be 4 finite (u, v) corners, got shape {c.shape}")
+    return c
+
+
+class Planner:
+    def __init__(self, bundles: Mapping[str, Bundle] | None = None, dense: bool = True,
+                 edge_margin_mm: float = DEFAULT_MARGIN_MM, oracle: OracleFn | None = None,
+                 seed: int = 0) -> None:
+        self.bundles: dict[str, Bundle] = dict(bundles or {})
+        self.dense = dense
+        self.edge_margin_mm = edge_margin_mm
+        self.oracle = oracle
+        self.rng = np.random.default_rng(seed)
+        self._scorers: dict[str, ModelScorer] = {}
+
+    def set_bundle(self, bundle: Bundle) -> None:
+        self.bundles[bundle.food] = bundle
+        self._scorers.pop(bundle.food, None)
+
+    def _bundle(self, food: str | None) -> Bundle | None:
+        if food:
+            return self.bundles.get(food)
+        return next(iter(self.bundles.values())) if len(self.bundles) == 1 else None
+
+    def _scorer(self, bundle: Bundle) -> ModelScorer:
+        scorer = self._scorers.get(bundle.food)
+        if scorer is None or scorer.models is not bundle.models:
+            scorer = self._scorers[bundle.food] = ModelScorer(bundle.models, self.dense)
+        return scorer
+
+    def _check(self, rule: str, target_g: float, window_g: float, food: str | None,
+               oracle: OracleFn | None) -> tuple[Bundle | None, float]:
+        spec = RULES.get(rule)
+        if spec is None:
+            raise PlanError(f"unknown rule {rule!r}: the rules are {', '.join(RULES)}")
+        if not math.isfinite(target_g) or target_g <= 0:
+            raise PlanError(f"target mass {target_g} g is not a positive number")
+        if window_g == 0:
+            window_g = DEFAULT_WINDOW_G
+        if not math.isfinite(window_g) or window_g < 0:
+            raise PlanError(f"window {window_g} g is not a positive number")
+        bundle = self._bundle(food)
+        if spec.needs_model and bundle is None:
+            have = ", ".join(sorted(self.bundles)) or "none"
+            raise PlanError(f"no model bundle for food {food!r} (loaded: {have})")
+        if spec.needs_model and bundle is not None:
+            lo, hi = bundle.mass_range
+            if not lo <= target_g <= hi:
+                raise PlanError(f"target {target_g:.1f} g is outside {lo:.1f}-{hi:.1f} g, the "
+                                f"masses the {bundle.food} model ({bundle.version}) was trained "
+                                "on")
+        if spec.needs_oracle and oracle is None:
+            raise PlanError(f"rule {rule!r} needs the simulator's oracle, and none is connected")
+        return bundle, window_g
+
+    def plan(self, frame: Frame, tray_region, target_g: float, rule: str,
+             window_g: float = DEFAULT_WINDOW_G, stride_px: int = 0, food: str | None = None,
+             pick_tray: int = 0, oracle: OracleFn | None = None,
+             rng: np.random.Generator | None = None, keep_scores: bool = False) -> Plan:
+        start = time.perf_counter()
+        oracle = oracle or self.oracle
+        bundle, window_g = self._check(rule, float(target_g), float(window_g), food, oracle)
+        spec = RULES[rule]
+        corners = tray_corners(tray_region)
+        ctx, offset, cands = self._prepare(frame, corners, stride_px, pick_tray)
+        values: dict[str, np.ndarray] = {}
+        if bundle is not None and (spec.needs_model or keep_scores or rule == "random"):
+            values.update(self._scorer(bundle).score(ctx, cands).values)
+        if spec.needs_oracle:
+            assert oracle is not None
+            try:
+                values.update(OracleScorer(oracle).score(ctx, cands).values)
+            except (TimeoutError, ValueError) as exc:
+                raise PlanError(f"oracle failed: {exc}") from exc
+        n = len(cands)
+        predicted = values.get(spec.predicted or "", np.full(n, np.nan))
+        uncertainty = values.get(spec.uncertainty or "", np.full(n, np.nan))
+        choice = spec.rule.choose(predicted, uncertainty, float(target_g), window_g,
+                                  rng or self.rng)
+        u = float(cands.u[choice.index] + offset[0])
+        v = float(cands.v[choice.index] + offset[1])
+        x, y = frame.px_to_mm(u, v)
+        return Plan(
+            u_px=u, v_px=v, x_mm=float(x), y_mm=float(y),
+            predicted_g=float(predicted[choice.index]),
+            uncertainty=float(uncertainty[choice.index]), uncertainty_kind=spec.kind,
+            n_candidates=n, n_in_window=choice.n_in_window,
+            outside_window=choice.outside_window,
+            model_version=bundle.version if bundle is not None else "",
+            latency_ms=(time.perf_counter() - start) * 1e3, rule=rule, target_g=float(target_g),
+            window_g=window_g, candidates=cands if keep_scores else None,
+            scores=ScoreSet(values) if keep_scores else None, region=offset)
+
+    def _prepare(self, frame: Frame, corners: np.ndarray, stride_px: int,
+                 pick_tray: int) -> tuple[ScoreContext, tuple[int, int], Candidates]:
+        """Cut the image around the tray, fill its depth holes, sample candidates in it."""
+        h_img, w_img = frame.shape
+        if frame.rgb.shape[:2] != (h_img, w_img):
+            raise PlanError(f"frame RGB {frame.rgb.shape[:2]} and depth {(h_img, w_img)} differ")
+        if not (np.all(corners[:, 0] >= 0) and np.all(corners[:, 0] < w_img)
+                and np.all(corners[:, 1] >= 0) and np.all(corners[:, 1] < h_img)):
+            raise PlanError(f"tray corners {corners.tolist()} lie outside the "
+                            f"{w_img} x {h_img} px frame")
+        u0 = max(0, int(np.floor(corners[:, 0].min())) - REGION_PAD_PX)
+        v0 = max(0, int(np.floor(corners[:, 1].min())) - REGION_PAD_PX)
+        u1 = min(w_img, int(np.ceil(corners[:, 0].max())) + REGION_PAD_PX)
+        v1 = min(h_img, int(np.ceil(corners[:, 1].max())) + REGION_PAD_PX)
+        depth = frame.depth_mm[v0:v1, u0:u1]
+        valid = np.isfinite(depth)
+        if valid.mean() < 0.2:
+            raise PlanError(f"the depth image sees only {100 * valid.mean():.0f} % of the tray: "
+                            "too many holes to plan on")
+        height = fill_remaining_holes(np.float32(frame.camera_z_mm) - depth)
+        rgb = np.ascontiguousarray(frame.rgb[v0:v1, u0:u1])
+        margin_px = self.edge_margin_mm / frame.mm_per_px
+        local = corners - np.array([u0, v0], np.float64)
+        try:
+            cands = candidates_for(local, margin_px, stride_px, valid if stride_px else None)
+        except ValueError as exc:
+            raise PlanError(str(exc)) from exc
+        if len(cands) == 0:
+            raise PlanError("no candidate grasp point inside the tray")
+
+        def px_to_mm(u: np.ndarray, v: np.ndarray):
+            return frame.px_to_mm(u + u0, v + v0)
+
+        return ScoreContext(rgb, height, px_to_mm, pick_tray), (u0, v0), cands

@@ -1,0 +1,85 @@
+"""Selection rules: pick one candidate from its scores and the target mass.
+
+Each rule is a small object with `choose(predicted, uncertainty, target_g, window_g, rng)`;
+`RULES` says, per rule name, which rule object and which scores it reads. Adding a rule is
+one line here and one class if it is new.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Choice:
+    index: int
+    n_in_window: int
+    outside_window: bool     # no candidate within the window: the closest was chosen
+
+
+def _window(predicted: np.ndarray, target_g: float, window_g: float) -> np.ndarray:
+    return np.abs(predicted - target_g) <= window_g
+
+
+class RandomRule:
+    """Uniformly random candidate: the data-collection policy, the null hypothesis."""
+
+    def choose(self, predicted: np.ndarray | None, uncertainty: np.ndarray | None,
+               target_g: float, window_g: float, rng: np.random.Generator) -> Choice:
+        n = len(predicted) if predicted is not None else 0
+        if n == 0:
+            raise ValueError("no candidates to choose from")
+        index = int(rng.integers(n))
+        in_window = int(_window(predicted, target_g, window_g).sum()) \
+            if np.all(np.isfinite(predicted)) else 0
+        return Choice(index, in_window, False)
+
+
+class ClosestRule:
+    """The candidate whose predicted mass is closest to the target (paper's baseline)."""
+
+    def choose(self, predicted: np.ndarray, uncertainty: np.ndarray | None, target_g: float,
+               window_g: float, rng: np.random.Generator) -> Choice:
+        if len(predicted) == 0:
+            raise ValueError("no candidates to choose from")
+        gap = np.abs(predicted - target_g)
+        index = int(np.argmin(gap))
+        n_in = int((gap <= window_g).sum())
+        return Choice(index, n_in, n_in == 0)
+
+
+class TwoStageRule:
+    """Within +-window of the target, the least uncertain; none within: the closest, flagged."""
+
+    def choose(self, predicted: np.ndarray, uncertainty: np.ndarray, target_g: float,
+               window_g: float, rng: np.random.Generator) -> Choice:
+        if len(predicted) == 0:
+            raise ValueError("no candidates to choose from")
+        in_window = _window(predicted, target_g, window_g)
+        if not in_window.any():
+            return Choice(int(np.argmin(np.abs(predicted - target_g))), 0, True)
+        idx = np.flatnonzero(in_window)
+        return Choice(int(idx[np.argmin(uncertainty[idx])]), int(len(idx)), False)
+
+
+@dataclass(frozen=True)
+class RuleSpec:
+    rule: object
+    predicted: str | None        # score name of the mass used for the window / closeness
+    uncertainty: str | None      # score name of the uncertainty (two-stage rules)
+    kind: str                    # uncertainty_kind reported in plan_response_t
+    needs_model: bool
+    needs_oracle: bool
+
+
+RULES: dict[str, RuleSpec] = {
+    "random": RuleSpec(RandomRule(), "mass", None, "none", False, False),
+    "baseline": RuleSpec(ClosestRule(), "mass", None, "none", True, False),
+    "ee": RuleSpec(TwoStageRule(), "mass", "ee", "ee", True, False),
+    "ee-oof": RuleSpec(TwoStageRule(), "mass", "ee_oof", "ee-oof", True, False),
+    "rnd": RuleSpec(TwoStageRule(), "mass", "rnd", "rnd", True, False),
+    "oracle": RuleSpec(ClosestRule(), "oracle", None, "none", False, True),
+    "oracle-u": RuleSpec(TwoStageRule(), "oracle", "oracle_noise", "oracle", False, True),
+}

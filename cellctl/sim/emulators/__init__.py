@@ -1,0 +1,1 @@
+"""Device emulators: the simulator's side of each wire (serial ptys, slcan, camera)."""

@@ -1,0 +1,1 @@
+"""Training: samples from the store -> mass, EE, EE-OOF and RND models -> a model bundle."""

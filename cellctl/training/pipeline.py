@@ -1,0 +1,216 @@
+"""Train the whole model set of one food from patches and measured masses.
+
+Order: split -> input normalisation -> mass estimator (early stopping on validation) ->
+k-fold out-of-fold mass models (for `ee-oof` targets) -> the two EE heads on the mass
+model's frozen stem -> the RND predictor against its frozen random target.
+
+`ee` is the paper's EE: trained on the mass model's residuals on its own training set.
+`ee-oof` is trained on out-of-fold residuals: each training sample's error comes from a
+mass model that never saw it, which is what the error on a new grasp looks like; the probe
+showed in-sample residuals of a small-data model collapse to the noise it memorised.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+
+from cellctl.training.fit import Curve, FitOptions, batched, fit
+from cellctl.vision.inputs import InputNorm, patch_tensor
+from models.estimator import RND_CLIP, ModelSet
+from models.fcn import (
+    ErrorHead,
+    FCNet,
+    NetConfig,
+    block_means,
+    flip_by_codes,
+    random_codes,
+)
+
+log = logging.getLogger("training")
+
+MIN_SAMPLES = 10
+
+
+@dataclass
+class TrainConfig:
+    seed: int = 0
+    val_fraction: float = 0.2
+    k_folds: int = 5
+    net: NetConfig = field(default_factory=NetConfig)
+    fit: FitOptions = field(default_factory=FitOptions)
+    head_fit: FitOptions = field(
+        default_factory=lambda: FitOptions(lr=3e-3, batch_size=64, max_steps=800))
+    oof_fit: FitOptions = field(default_factory=lambda: FitOptions(max_steps=400))
+    rnd_fit: FitOptions = field(default_factory=lambda: FitOptions(max_steps=500, patience=15))
+    progress: bool = True
+
+
+@dataclass
+class TrainResult:
+    models: ModelSet
+    metrics: dict
+    curves: list[Curve]
+    train_index: np.ndarray
+    val_index: np.ndarray
+
+
+def split(n: int, val_fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    if n < MIN_SAMPLES:
+        raise ValueError(f"need at least {MIN_SAMPLES} samples to train, got {n}")
+    n_val = min(n - 5, max(3, int(round(n * val_fraction))))
+    order = rng.permutation(n)
+    return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+def _train_mass(net: FCNet, x: torch.Tensor, y: torch.Tensor, tr: np.ndarray, va: np.ndarray,
+                opts: FitOptions, rng: np.random.Generator, name: str,
+                progress: bool) -> Curve:
+    xt, yt, xv, yv = x[tr], y[tr], x[va], y[va]
+
+    def train_loss(idx: np.ndarray) -> torch.Tensor:
+        return torch.mean((net(xt[idx], random_codes(len(idx), rng))[:, 0] - yt[idx]) ** 2)
+
+    def val_loss() -> float:
+        return float(torch.mean((batched(lambda b: net(b)[:, 0], xv) - yv) ** 2))
+
+    return fit(net, train_loss, val_loss, len(tr), opts, rng, name, progress)
+
+
+def _flipped_features(models: ModelSet,
+                      x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Frozen mass-stem features and block means of every patch under the 4 flip codes."""
+    feats, blocks = [], []
+    base = block_means(x[:, 3:4]) if models.dense_capable else None
+    for code in range(4):
+        def stem(b: torch.Tensor, code: int = code) -> torch.Tensor:
+            return models.mass.stem(b, codes=torch.full((len(b),), code, dtype=torch.long))
+        feats.append(batched(stem, x))
+        if base is not None:
+            blocks.append(flip_by_codes(base, torch.full((len(x),), code, dtype=torch.long)))
+    return torch.stack(feats), (torch.stack(blocks) if base is not None else None)
+
+
+def _train_error_head(head: ErrorHead, feats: torch.Tensor, blocks: torch.Tensor | None,
+                      target: torch.Tensor, tr: np.ndarray, va: np.ndarray, opts: FitOptions,
+                      rng: np.random.Generator, name: str, progress: bool) -> Curve:
+    """feats: 4 flips x N x C x 4 x 4 (frozen mass stem); target: N normalised |residuals|."""
+    def run(flip: np.ndarray, idx: np.ndarray) -> torch.Tensor:
+        flip_t, idx_t = torch.from_numpy(flip), torch.from_numpy(idx)
+        f = feats[flip_t, idx_t]
+        b = blocks[flip_t, idx_t] if blocks is not None else None
+        return head.forward_features(f, b)[:, 0]
+
+    def train_loss(idx: np.ndarray) -> torch.Tensor:
+        rows = tr[idx]
+        return torch.mean((run(rng.integers(0, 4, len(rows)), rows) - target[rows]) ** 2)
+
+    def val_loss() -> float:
+        return float(torch.mean((run(np.zeros(len(va), np.int64), va) - target[va]) ** 2))
+
+    return fit(head, train_loss, val_loss, len(tr), opts, rng, name, progress)
+
+
+def _rnd_inputs(x: torch.Tensor) -> torch.Tensor:
+    """RND paper: whitened observations clipped to +-5 (the colour channels; see inputs.py)."""
+    xr = x.clone()
+    xr[:, :3].clamp_(-RND_CLIP, RND_CLIP)
+    return xr
+
+
+def _train_rnd(models: ModelSet, x: torch.Tensor, tr: np.ndarray, va: np.ndarray,
+               opts: FitOptions, rng: np.random.Generator, progress: bool) -> Curve:
+    pred, target = models.rnd_predictor, models.rnd_target
+    xt, xv = x[tr], x[va]
+    with torch.no_grad():
+        tv = batched(target, xv)
+
+    def train_loss(idx: np.ndarray) -> torch.Tensor:
+        xb, codes = xt[idx], random_codes(len(idx), rng)
+        with torch.no_grad():
+            tb = target(xb, codes)
+        return torch.mean((pred(xb, codes) - tb) ** 2)
+
+    def val_loss() -> float:
+        return float(torch.mean((batched(pred, xv) - tv) ** 2))
+
+    return fit(pred, train_loss, val_loss, len(tr), opts, rng, "rnd", progress)
+
+
+def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    if len(a) < 3 or np.std(a) == 0 or np.std(b) == 0:
+        return float("nan")
+    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def train_models(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray,
+                 cfg: TrainConfig | None = None) -> TrainResult:
+    """Train mass, EE, EE-OOF and RND on patches; seeded and reproducible on CPU."""
+    cfg = cfg or TrainConfig()
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    mass = np.asarray(mass, np.float64)
+    tr, va = split(len(mass), cfg.val_fraction, rng)
+    norm = InputNorm.fit(rgb[tr], height[tr], height_mode=cfg.net.height_mode)
+    rnd_norm = replace(norm, clip=RND_CLIP)
+    mean, std = float(mass[tr].mean()), float(max(mass[tr].std(), 0.5))
+    models = ModelSet(cfg.net, norm, rnd_norm, mean, std, seed=cfg.seed)
+    x = patch_tensor(rgb, height, norm)
+    y = torch.from_numpy(((mass - mean) / std).astype(np.float32))
+    log.info("training on %d samples (%d train, %d validation), mass %.1f +- %.1f g",
+             len(mass), len(tr), len(va), mean, std)
+
+    curves = [_train_mass(models.mass, x, y, tr, va, cfg.fit, rng, "mass", cfg.progress)]
+    with torch.no_grad():
+        pred = batched(lambda b: models.mass(b)[:, 0], x)
+    resid_in = (pred - y).abs()
+
+    # out-of-fold residuals: k mass models, each blind to one fold of the training set
+    resid_oof = resid_in.clone()
+    k = max(2, min(cfg.k_folds, len(tr) // 4))
+    folds = np.array_split(rng.permutation(tr), k)
+    for f, fold in enumerate(folds):
+        torch.manual_seed(cfg.seed * 1000 + f + 1)
+        fold_net = FCNet(cfg.net)
+        rest = np.setdiff1d(tr, fold)
+        curves.append(_train_mass(fold_net, x, y, rest, va, cfg.oof_fit, rng,
+                                  f"mass fold {f + 1}/{k}", cfg.progress))
+        with torch.no_grad():
+            resid_oof[fold] = (fold_net(x[fold])[:, 0] - y[fold]).abs()
+
+    with torch.no_grad():
+        feats, blocks = _flipped_features(models, x)
+    curves.append(_train_error_head(models.ee, feats, blocks, resid_in, tr, va, cfg.head_fit,
+                                    rng, "ee", cfg.progress))
+    curves.append(_train_error_head(models.ee_oof, feats, blocks, resid_oof, tr, va,
+                                    cfg.head_fit, rng, "ee-oof", cfg.progress))
+    curves.append(_train_rnd(models, _rnd_inputs(x), tr, va, cfg.rnd_fit, rng, cfg.progress))
+    models.eval()
+
+    scores = models.patch_scores(rgb, height)
+    err = np.abs(scores.mass - mass)
+    metrics = {
+        "n_train": int(len(tr)), "n_val": int(len(va)), "k_folds": int(k),
+        "mass_train_rmse_g": float(np.sqrt(np.mean(err[tr] ** 2))),
+        "mass_val_rmse_g": float(np.sqrt(np.mean(err[va] ** 2))),
+        "mass_val_mae_g": float(np.mean(err[va])),
+        "predict_mean_val_rmse_g": float(np.sqrt(np.mean((mass[va] - mean) ** 2))),
+        "oof_mae_g": float(resid_oof[tr].mean()) * std,
+        "in_sample_mae_g": float(resid_in[tr].mean()) * std,
+        "ee_val_mean_g": float(scores.ee[va].mean()),
+        "ee_oof_val_mean_g": float(scores.ee_oof[va].mean()),
+        "ee_val_spearman": _spearman(scores.ee[va], err[va]),
+        "ee_oof_val_spearman": _spearman(scores.ee_oof[va], err[va]),
+        "rnd_train_mean": float(scores.rnd[tr].mean()),
+        "rnd_val_mean": float(scores.rnd[va].mean()),
+        "epochs": {c.name: len(c.val) for c in curves},
+        "best_epoch": {c.name: c.best_epoch for c in curves},
+    }
+    log.info("mass model: validation RMSE %.2f g (predicting the mean: %.2f g), train %.2f g",
+             metrics["mass_val_rmse_g"], metrics["predict_mean_val_rmse_g"],
+             metrics["mass_train_rmse_g"])
+    return TrainResult(models, metrics, curves, tr, va)

@@ -1,0 +1,126 @@
+"""Find each tray's inner rectangle from its four ArUco markers alone (cv2.aruco).
+
+The markers sit outside the tray's inner corners (`cell.toml`: ids, dictionary, size,
+gap). Every detected marker of a tray gives four image points whose cell positions are
+known; a homography fitted to them maps the tray's inner corners into the image, so
+the region follows the markers even when the camera has moved a little.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from cellctl.controller.config import CellGeometry, TrayGeometry
+from cellctl.vision.frames import Frame
+
+
+class TrayNotFound(ValueError):
+    """Too few markers of a tray were seen; the message says which."""
+
+
+@dataclass
+class TrayRegion:
+    tray: str
+    corners_px: np.ndarray                       # 4 x 2 float32, clockwise from top-left
+    rect_mm: tuple[float, float, float, float]   # x0, y0, x1, y1: inside the found corners
+    markers_seen: list[int] = field(default_factory=list)
+
+    def contains(self, x_mm: float, y_mm: float, margin_mm: float = 0.0) -> bool:
+        x0, y0, x1, y1 = self.rect_mm
+        return x0 + margin_mm <= x_mm <= x1 - margin_mm and y0 + margin_mm <= y_mm <= y1 - margin_mm
+
+
+def marker_squares_mm(geometry: CellGeometry, tray: TrayGeometry) -> dict[int, np.ndarray]:
+    """Each marker id of the tray -> its 4 corners in cell mm, in ArUco order (TL, TR, BR, BL)."""
+    s, g = geometry.marker_size_mm, geometry.marker_gap_mm
+    x0, y0, x1, y1 = tray.inner_rect_mm
+    origins = [(x0 - g - s, y0 - g - s), (x1 + g, y0 - g - s), (x1 + g, y1 + g),
+               (x0 - g - s, y1 + g)]
+    squares = {}
+    for marker_id, (mx, my) in zip(tray.marker_ids, origins, strict=True):
+        squares[marker_id] = np.array([[mx, my], [mx + s, my], [mx + s, my + s], [mx, my + s]],
+                                      dtype=np.float64)
+    return squares
+
+
+_PAD = 32
+
+
+def _detector(dictionary: str) -> cv2.aruco.ArucoDetector:
+    aruco_dict = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    return cv2.aruco.ArucoDetector(aruco_dict, cv2.aruco.DetectorParameters())
+
+
+def detect_markers(rgb: np.ndarray, dictionary: str) -> dict[int, np.ndarray]:
+    """Marker id -> its 4 image corners (px, ArUco order). Unknown ids are kept too."""
+    gray = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+    # OpenCV's detector misses markers a few pixels from the image border; a replicated
+    # border around the image lets it see them, and the offset is taken off again.
+    gray = cv2.copyMakeBorder(gray, _PAD, _PAD, _PAD, _PAD, cv2.BORDER_REPLICATE)
+    corners, ids, _ = _detector(dictionary).detectMarkers(gray)
+    found: dict[int, np.ndarray] = {}
+    if ids is None:
+        return found
+    for marker_corners, marker_id in zip(corners, ids.ravel(), strict=True):
+        found[int(marker_id)] = marker_corners.reshape(4, 2).astype(np.float64) - _PAD
+    return found
+
+
+def _region(frame: Frame, geometry: CellGeometry, tray: TrayGeometry,
+            found: dict[int, np.ndarray], min_markers: int) -> TrayRegion:
+    squares = marker_squares_mm(geometry, tray)
+    seen = [i for i in tray.marker_ids if i in found]
+    if len(seen) < min_markers:
+        missing = [i for i in tray.marker_ids if i not in found]
+        raise TrayNotFound(f"tray {tray.name}: saw {len(seen)} of its 4 ArUco markers "
+                           f"(missing ids {missing}), need at least {min_markers}")
+    src = np.concatenate([squares[i] for i in seen]).astype(np.float32)
+    dst = np.concatenate([found[i] for i in seen]).astype(np.float32)
+    homography, _ = cv2.findHomography(src, dst, 0)
+    if homography is None:
+        raise TrayNotFound(f"tray {tray.name}: markers {seen} do not fit one plane")
+    x0, y0, x1, y1 = tray.inner_rect_mm
+    inner = np.array([[[x0, y0], [x1, y0], [x1, y1], [x0, y1]]], dtype=np.float32)
+    corners_px = cv2.perspectiveTransform(inner, homography).reshape(4, 2).astype(np.float32)
+    xs, ys = frame.px_to_mm(corners_px[:, 0].astype(np.float64),
+                            corners_px[:, 1].astype(np.float64))
+    xs, ys = np.asarray(xs), np.asarray(ys)
+    rect = (float(max(xs[0], xs[3])), float(max(ys[0], ys[1])),
+            float(min(xs[1], xs[2])), float(min(ys[2], ys[3])))
+    if rect[2] <= rect[0] or rect[3] <= rect[1]:
+        raise TrayNotFound(f"tray {tray.name}: the markers give an empty rectangle {rect}")
+    return TrayRegion(tray.name, corners_px, rect, seen)
+
+
+def find_trays(frame: Frame, geometry: CellGeometry, min_markers: int = 3) -> dict[str, TrayRegion]:
+    """{tray name: TrayRegion} for both trays; raises TrayNotFound naming what was missing."""
+    found = detect_markers(frame.rgb, geometry.aruco_dictionary)
+    return {name: _region(frame, geometry, tray, found, min_markers)
+            for name, tray in geometry.trays.items()}
+
+
+def draw_markers(rgb: np.ndarray, frame: Frame, geometry: CellGeometry,
+                 hide: tuple[int, ...] = ()) -> None:
+    """Paint every tray marker into rgb (in place) where cell.toml puts it; for synthetic frames.
+
+    Each marker gets a white quiet zone of one cell around it, as a printed marker has.
+    """
+    aruco_dict = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, geometry.aruco_dictionary))
+    for tray in geometry.trays.values():
+        for marker_id, square in marker_squares_mm(geometry, tray).items():
+            if marker_id in hide:
+                continue
+            u0, v0 = frame.mm_to_px(square[0, 0], square[0, 1])
+            u1, v1 = frame.mm_to_px(square[2, 0], square[2, 1])
+            u0, v0, u1, v1 = (int(round(float(c))) for c in (u0, v0, u1, v1))
+            side = max(u1 - u0, 6)
+            quiet = max(side // 6, 1)
+            rgb[max(v0 - quiet, 0):v0 + side + quiet, max(u0 - quiet, 0):u0 + side + quiet] = 255
+            image = cv2.aruco.generateImageMarker(aruco_dict, marker_id, side)
+            h = min(side, rgb.shape[0] - v0)
+            w = min(side, rgb.shape[1] - u0)
+            if h > 0 and w > 0 and u0 >= 0 and v0 >= 0:
+                rgb[v0:v0 + h, u0:u0 + w] = image[:h, :w, None]

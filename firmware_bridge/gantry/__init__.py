@@ -1,0 +1,1 @@
+"""Gantry bridge: X/Y/Z CiA 402 drives in profile position mode over CANopen."""

@@ -1,0 +1,367 @@
+"""The gantry driver: owns the CAN link (python-can) and the three drives (canopen).
+
+Opening: python-can bus (`slcan:PATH` or `socketcan:IFACE`, or any `interface:channel`
+python-can knows), a canopen Network over it, one RemoteNode per axis with the
+object dictionary of `cia402.object_dictionary()`. Starting: heartbeat producer time
+via SDO 0x1017, NMT start, profile position mode (0x6060 = 1), then the controlword
+sequence of `cia402.controlword_towards_enabled` until every drive reports OPERATION
+ENABLED. Moving: 0x6081 profile velocity, 0x607A target, controlword with bit 4 (new
+set-point) and bit 5 (change immediately), then bit 4 cleared again.
+
+Feedback comes from the drives' TPDOs (statusword, position actual, following error);
+the heartbeat consumer marks a drive lost when its heartbeat stops. EMCY messages,
+CAN error frames, frames nobody expects and slcan lines that do not parse are counted
+and reported, never raised.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+
+import can
+import canopen
+from can.interfaces.slcan import slcanBus
+
+from firmware_bridge.gantry import cia402 as c
+from firmware_bridge.gantry.config import GantryConfig
+
+log = logging.getLogger("gantry.driver")
+
+
+class DriverError(RuntimeError):
+    """The link or a drive did not do what was asked; the message says what, in words."""
+
+
+class TolerantSlcanBus(slcanBus):
+    """python-can's slcan interface, with unparsable lines counted instead of raised.
+
+    python-can parses each Lawicel line with int(..., 16) and bytearray.fromhex and lets a
+    ValueError out of recv(), which would stop canopen's notifier thread; noise on a USB
+    serial link must not take the gantry down, so such lines are dropped and counted.
+    """
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        self.garbage_lines = 0
+        self.last_garbage = ""
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        try:
+            return super()._recv_internal(timeout)
+        except can.CanOperationError as exc:
+            if not isinstance(exc.__cause__, UnicodeDecodeError):
+                raise   # the port itself failed: the adapter is gone
+            self.garbage_lines += 1
+            self.last_garbage = f"non-ASCII bytes on the line: {exc.__cause__}"
+            self._buffer.clear()
+            return None, False
+        except (ValueError, IndexError) as exc:
+            self.garbage_lines += 1
+            self.last_garbage = str(exc)
+            self._buffer.clear()
+            return None, False
+
+
+def open_can_bus(channel: str, bitrate: int = 1_000_000, slcan_settle_s: float = 0.0) -> can.BusABC:
+    """`slcan:/dev/ttyACM0`, `socketcan:can0`, `virtual:NAME`, ... as a python-can bus."""
+    interface, sep, name = channel.partition(":")
+    if not sep or not name:
+        raise DriverError(f"CAN channel {channel!r} must read INTERFACE:CHANNEL, "
+                          "e.g. slcan:/dev/ttyACM0 or socketcan:can0")
+    try:
+        if interface == "slcan":
+            return TolerantSlcanBus(channel=name, bitrate=bitrate, sleep_after_open=slcan_settle_s,
+                                    timeout=0.01)
+        if interface in ("socketcan", "virtual"):
+            return can.Bus(interface=interface, channel=name)
+        return can.Bus(interface=interface, channel=name, bitrate=bitrate)
+    except (can.CanError, OSError, ValueError) as exc:
+        raise DriverError(f"cannot open CAN channel {channel}: {exc}") from exc
+
+
+@dataclass
+class DriveFeedback:
+    statusword: int = 0
+    position: int = 0
+    following_error: int = 0
+    velocity: int = 0
+    pdo_time: float = 0.0
+    heartbeat_time: float = 0.0
+    nmt_state: int = -1
+    emcy_code: int = 0
+    emcy_text: str = ""
+
+
+@dataclass
+class LinkCounters:
+    frames: int = 0
+    unexpected_frames: int = 0
+    error_frames: int = 0
+    emcy: int = 0
+    garbage_lines: int = 0
+    sdo_errors: int = 0
+    last_problem: str = ""
+    unexpected_ids: dict[int, int] = field(default_factory=dict)
+
+
+class _FrameCounter(can.Listener):
+    """Sees every frame on the bus; counts error frames and identifiers nobody expects."""
+
+    def __init__(self, driver: GantryDriver) -> None:
+        self.driver = driver
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.driver._count_frame(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self.driver._link_error(exc)
+
+
+class GantryDriver:
+    def __init__(self, channel: str, cfg: GantryConfig, bitrate: int = 1_000_000,
+                 sdo_timeout_s: float = 0.3) -> None:
+        self.channel = channel
+        self.cfg = cfg
+        self.bitrate = bitrate
+        self.sdo_timeout_s = sdo_timeout_s
+        self.network: canopen.Network | None = None
+        self.nodes: list[canopen.RemoteNode] = []
+        self.feedback = [DriveFeedback() for _ in cfg.node_ids]
+        self.counters = LinkCounters()
+        self.link_error = ""
+        self._lock = threading.Lock()
+        self._expected: set[int] = set()
+        self._cw = [0, 0, 0]
+        self._velocity_written = [-1, -1, -1]
+
+    # --- link -----------------------------------------------------------------------
+    def open(self) -> None:
+        self.close()
+        bus = open_can_bus(self.channel, self.bitrate)
+        network = canopen.Network(bus)
+        network.NOTIFIER_CYCLE = 0.1   # a quick, clean stop on close and reconnect
+        network.connect()
+        assert network.notifier is not None
+        network.notifier.add_listener(_FrameCounter(self))
+        self.nodes = []
+        self._expected = {0x000}
+        for axis, node_id in enumerate(self.cfg.node_ids):
+            node = network.add_node(node_id, c.object_dictionary())
+            node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout_s
+            node.sdo.MAX_RETRIES = 1
+            node.emcy.add_callback(self._make_emcy_handler(axis))
+            network.subscribe(c.HEARTBEAT_BASE + node_id, self._make_heartbeat_handler(axis))
+            network.subscribe(c.TPDO1_BASE + node_id, self._make_tpdo1_handler(axis))
+            network.subscribe(c.TPDO2_BASE + node_id, self._make_tpdo2_handler(axis))
+            self._expected |= {c.HEARTBEAT_BASE + node_id, c.TPDO1_BASE + node_id,
+                               c.TPDO2_BASE + node_id, c.EMCY_BASE + node_id,
+                               0x580 + node_id, 0x600 + node_id}
+            self.nodes.append(node)
+        self.feedback = [DriveFeedback() for _ in self.cfg.node_ids]
+        self._cw = [0, 0, 0]
+        self._velocity_written = [-1, -1, -1]
+        self.link_error = ""
+        self.network = network
+        log.info("CAN link open on %s (drives %s)", self.channel,
+                 ", ".join(str(n) for n in self.cfg.node_ids))
+
+    def close(self) -> None:
+        network, self.network = self.network, None
+        if network is None:
+            return
+        try:
+            network.disconnect()
+        except Exception as exc:  # a vanished adapter cannot be closed cleanly; that is fine
+            log.debug("closing the CAN link: %s", exc)
+
+    @property
+    def is_open(self) -> bool:
+        return self.network is not None
+
+    def link_alive(self) -> bool:
+        """False once the notifier thread has stopped (adapter gone) or a link error came."""
+        return self.network is not None and not self.link_error
+
+    def garbage_lines(self) -> int:
+        bus = self.network.bus if self.network else None
+        if isinstance(bus, TolerantSlcanBus):
+            self.counters.garbage_lines = bus.garbage_lines
+        return self.counters.garbage_lines
+
+    # --- frame handlers (notifier thread) ---------------------------------------------
+    def _count_frame(self, msg: can.Message) -> None:
+        self.counters.frames += 1
+        if msg.is_error_frame:
+            self.counters.error_frames += 1
+            self.counters.last_problem = "CAN error frame on the bus"
+            return
+        if msg.arbitration_id not in self._expected or msg.is_extended_id:
+            self.counters.unexpected_frames += 1
+            ids = self.counters.unexpected_ids
+            if len(ids) < 64 or msg.arbitration_id in ids:
+                ids[msg.arbitration_id] = ids.get(msg.arbitration_id, 0) + 1
+            self.counters.last_problem = f"unexpected CAN frame id 0x{msg.arbitration_id:03X}"
+
+    def _link_error(self, exc: Exception) -> None:
+        if not self.link_error:
+            self.link_error = f"CAN link lost: {exc}"
+            log.warning("%s", self.link_error)
+        time.sleep(0.05)  # the notifier retries a dead port at once; do not spin on it
+
+    def _make_heartbeat_handler(self, axis: int):
+        def on_heartbeat(can_id: int, data: bytes, timestamp: float) -> None:
+            if len(data) < 1:
+                self.counters.last_problem = f"empty heartbeat from drive {can_id - 0x700}"
+                return
+            fb = self.feedback[axis]
+            fb.heartbeat_time = time.monotonic()
+            fb.nmt_state = data[0] & 0x7F
+        return on_heartbeat
+
+    def _make_tpdo1_handler(self, axis: int):
+        def on_tpdo1(can_id: int, data: bytes, timestamp: float) -> None:
+            if len(data) < 6:
+                self.counters.last_problem = f"short TPDO1 ({len(data)} bytes) from 0x{can_id:03X}"
+                self.counters.unexpected_frames += 1
+                return
+            sw, pos = struct.unpack_from("<Hi", data)
+            fb = self.feedback[axis]
+            fb.statusword, fb.position, fb.pdo_time = sw, pos, time.monotonic()
+        return on_tpdo1
+
+    def _make_tpdo2_handler(self, axis: int):
+        def on_tpdo2(can_id: int, data: bytes, timestamp: float) -> None:
+            if len(data) < 8:
+                self.counters.last_problem = f"short TPDO2 ({len(data)} bytes) from 0x{can_id:03X}"
+                self.counters.unexpected_frames += 1
+                return
+            fe, vel = struct.unpack_from("<ii", data)
+            fb = self.feedback[axis]
+            fb.following_error, fb.velocity = fe, vel
+        return on_tpdo2
+
+    def _make_emcy_handler(self, axis: int):
+        def on_emcy(err: canopen.emcy.EmcyError) -> None:
+            fb = self.feedback[axis]
+            fb.emcy_code = err.code
+            if err.code == 0:
+                fb.emcy_text = ""
+                return
+            self.counters.emcy += 1
+            fb.emcy_text = f"drive {self.cfg.node_ids[axis]} emergency 0x{err.code:04X} " \
+                           f"({err.get_desc() or 'drive-specific'})"
+            self.counters.last_problem = fb.emcy_text
+            log.warning("%s", fb.emcy_text)
+        return on_emcy
+
+    # --- SDO --------------------------------------------------------------------------
+    def _sdo_write(self, axis: int, index: int, value: int) -> None:
+        try:
+            self.nodes[axis].sdo[index].raw = value
+        except (canopen.SdoCommunicationError, canopen.SdoAbortedError, can.CanError,
+                OSError) as exc:
+            self.counters.sdo_errors += 1
+            raise DriverError(f"drive {self.cfg.node_ids[axis]}: writing 0x{index:04X} "
+                              f"failed: {exc}") from exc
+
+    def _sdo_read(self, axis: int, index: int) -> int:
+        try:
+            return int(self.nodes[axis].sdo[index].raw)
+        except (canopen.SdoCommunicationError, canopen.SdoAbortedError, can.CanError,
+                OSError) as exc:
+            self.counters.sdo_errors += 1
+            raise DriverError(f"drive {self.cfg.node_ids[axis]}: reading 0x{index:04X} "
+                              f"failed: {exc}") from exc
+
+    def write_controlword(self, axis: int, cw: int) -> None:
+        self._sdo_write(axis, c.CONTROLWORD, cw)
+        self._cw[axis] = cw
+
+    def read_positions(self) -> None:
+        for axis in range(len(self.nodes)):
+            self.feedback[axis].position = self._sdo_read(axis, c.POSITION_ACTUAL)
+
+    def read_statusword(self, axis: int) -> int:
+        sw = self._sdo_read(axis, c.STATUSWORD)
+        self.feedback[axis].statusword = sw
+        return sw
+
+    # --- bring-up ---------------------------------------------------------------------
+    def start(self) -> None:
+        """Heartbeat, NMT start, profile position mode, acceleration; raises DriverError."""
+        if self.network is None:
+            raise DriverError("the CAN link is not open")
+        for axis, node in enumerate(self.nodes):
+            self._sdo_write(axis, c.PRODUCER_HEARTBEAT_TIME, self.cfg.heartbeat_ms)
+            self._sdo_write(axis, c.MODES_OF_OPERATION, c.PROFILE_POSITION_MODE)
+            acc = max(1, int(self.cfg.acceleration_mm_s2 * self.cfg.counts_per_mm[axis]))
+            self._sdo_write(axis, c.PROFILE_ACCELERATION, acc)
+            node.nmt.state = "OPERATIONAL"
+            self.feedback[axis].position = self._sdo_read(axis, c.POSITION_ACTUAL)
+            self.read_statusword(axis)
+
+    def wait_heartbeats(self, timeout_s: float) -> None:
+        """Wait until every drive has sent a heartbeat; DriverError names the silent ones."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            silent = [self.cfg.node_ids[a] for a in range(len(self.nodes))
+                      if self.feedback[a].heartbeat_time == 0]
+            if not silent:
+                return
+            if time.monotonic() >= deadline:
+                raise DriverError("no heartbeat from drive " + ", ".join(map(str, silent)))
+            time.sleep(0.01)
+
+    def enable(self, axis: int, timeout_s: float = 1.0) -> None:
+        """Step the drive through the CiA 402 state machine to OPERATION ENABLED."""
+        deadline = time.monotonic() + timeout_s
+        last: c.State | None = None
+        while time.monotonic() < deadline:
+            sw = self.read_statusword(axis)
+            state = c.state_from_statusword(sw)
+            last = state
+            if state is c.State.OPERATION_ENABLED:
+                if self._cw[axis] & 0x0F != c.ENABLE_OPERATION:
+                    self._cw[axis] = c.ENABLE_OPERATION
+                return
+            cw = c.controlword_towards_enabled(state)
+            if cw is not None:
+                if cw == c.FAULT_RESET and self._cw[axis] & c.CW_FAULT_RESET:
+                    self.write_controlword(axis, c.DISABLE_VOLTAGE)  # make a rising edge
+                self.write_controlword(axis, cw)
+            else:
+                time.sleep(0.01)
+        raise DriverError(f"drive {self.cfg.node_ids[axis]} did not reach operation enabled "
+                          f"(stuck in {last.value if last else 'an undefined state'})")
+
+    def enable_all(self) -> None:
+        for axis in range(len(self.nodes)):
+            self.enable(axis)
+
+    # --- motion -----------------------------------------------------------------------
+    def set_target(self, axis: int, counts: int, velocity_counts_s: int) -> None:
+        if velocity_counts_s != self._velocity_written[axis]:
+            self._sdo_write(axis, c.PROFILE_VELOCITY, velocity_counts_s)
+            self._velocity_written[axis] = velocity_counts_s
+        self._sdo_write(axis, c.TARGET_POSITION, counts)
+        base = c.ENABLE_OPERATION
+        self.write_controlword(axis, base | c.CW_NEW_SET_POINT | c.CW_CHANGE_SET_IMMEDIATELY)
+        self.write_controlword(axis, base)
+        # the drive acknowledged: target reached drops until it gets there
+        self.feedback[axis].statusword &= ~c.SW_TARGET_REACHED
+
+    def quick_stop(self, axis: int) -> None:
+        self.write_controlword(axis, c.QUICK_STOP)
+
+    # --- feedback ---------------------------------------------------------------------
+    def heartbeat_age(self, axis: int) -> float:
+        t = self.feedback[axis].heartbeat_time
+        return float("inf") if t == 0 else time.monotonic() - t
+
+    def position_mm(self) -> tuple[float, float, float]:
+        return tuple(self.cfg.counts_to_mm(i, fb.position)  # type: ignore[return-value]
+                     for i, fb in enumerate(self.feedback))

@@ -1,0 +1,418 @@
+"""`cellctl bridge gantry`: the X/Y/Z gantry on LCM.
+
+Accepts `gantry_command_t` on GANTRY_COMMAND, publishes `gantry_status_t` on
+GANTRY_STATUS at 20 Hz and `device_health_t` once a second. Safety lives here, not in
+the controller: a move outside the travel limits is refused with its reason (counted
+as a rejected message, nothing moves); travel between points goes up to the safe
+height first. A drive fault, a lost heartbeat or a lost adapter stops the move in
+flight and latches a fault that only FAULT_RESET clears; the bridge reconnects to a
+vanished adapter by itself and never exits on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import logging
+import math
+import signal
+import time
+from collections.abc import Callable
+
+from cellctl.bus import Bus
+from cellctl.bus import channels as ch
+from cellctl.bus.health import Heartbeat, utime_now
+from cellctl.msgs import device_health_t, gantry_command_t, gantry_status_t
+from cellctl.notify import SystemdNotifier
+from firmware_bridge.gantry import cia402 as c
+from firmware_bridge.gantry.config import GantryConfig, load_gantry_config
+from firmware_bridge.gantry.driver import DriverError, GantryDriver
+from firmware_bridge.gantry.motion import MoveRefused, Point, plan_path
+
+log = logging.getLogger("gantry")
+
+STATUS_PERIOD_S = 0.05
+RECONNECT_PERIOD_S = 1.0
+COMMAND_NAMES = {gantry_command_t.MOVE: "move", gantry_command_t.HOME: "home",
+                 gantry_command_t.STOP: "stop", gantry_command_t.FAULT_RESET: "fault reset"}
+
+
+class GantryBridge:
+    """The bridge's logic, stepped by the main loop (tests call `step()` directly)."""
+
+    def __init__(self, bus: Bus, driver: GantryDriver, cfg: GantryConfig,
+                 process: str = "gantry",
+                 channel_source: Callable[[], str | None] | None = None) -> None:
+        self.bus = bus
+        self.channel_source = channel_source   # read again before every connection attempt
+        self.driver = driver
+        self.cfg = cfg
+        self.health = Heartbeat(bus, process, device=driver.channel)
+        self.commands: collections.deque[gantry_command_t] = collections.deque(maxlen=32)
+        self.command_seq = -1
+        self.status_seq = 0
+        self.homed = False
+        self.path: list[Point] = []
+        self.waypoint: Point | None = None
+        self.speed_mm_s = cfg.speed_mm_s
+        self.active_command = -1
+        self.latched_fault = ""
+        self.link_problem = "not connected yet"
+        self.refused = 0
+        self.last_refusal = ""
+        self._next_connect = 0.0
+        self._last_status = 0.0
+        self._was_connected = False
+        self._publish_now = False
+        bus.subscribe(ch.GANTRY_COMMAND, gantry_command_t, self._on_command)
+
+    # --- commands -------------------------------------------------------------------
+    def _on_command(self, channel: str, msg: gantry_command_t) -> None:
+        self.commands.append(msg)
+
+    def refuse(self, msg: gantry_command_t, reason: str) -> None:
+        self.refused += 1
+        name = COMMAND_NAMES.get(msg.command, f"command {msg.command}")
+        self.last_refusal = f"refused {name} seq {msg.seq}: {reason}"
+        self.bus.reject(ch.GANTRY_COMMAND, self.last_refusal)
+
+    def handle_command(self, msg: gantry_command_t) -> None:
+        if msg.seq == self.command_seq:
+            return  # the same command again (a resend): already accepted, nothing to do
+        if msg.command == gantry_command_t.FAULT_RESET:
+            self.fault_reset(msg)
+            return
+        if msg.command not in COMMAND_NAMES:
+            self.refuse(msg, f"unknown command code {msg.command}")
+            return
+        if not self.driver.is_open or self.link_problem:
+            self.refuse(msg, f"no link to the drives ({self.link_problem or 'not connected'})")
+            return
+        if msg.command == gantry_command_t.STOP:
+            self.stop(msg)
+            return
+        fault = self.fault_text()
+        if fault:
+            self.refuse(msg, f"gantry in fault ({fault}); send FAULT_RESET first")
+            return
+        target = (self.cfg.home_mm if msg.command == gantry_command_t.HOME
+                  else (msg.x_mm, msg.y_mm, msg.z_mm))
+        speed = msg.speed_mm_s
+        if math.isnan(speed):
+            speed = self.cfg.speed_mm_s
+        if not math.isfinite(speed) or speed <= 0:
+            self.refuse(msg, f"speed {speed} mm/s is not a positive number")
+            return
+        try:
+            path = plan_path(self.driver.position_mm(), target, self.cfg)
+        except MoveRefused as exc:
+            self.refuse(msg, str(exc))
+            return
+        self.speed_mm_s = min(speed, self.cfg.max_speed_mm_s)
+        self.command_seq = msg.seq
+        self.active_command = msg.command
+        self.path = path
+        self.waypoint = None
+        log.info("%s seq %d to x=%.1f y=%.1f z=%.1f mm via %d waypoint(s)",
+                 COMMAND_NAMES[msg.command], msg.seq, *target, len(path))
+        self._advance()
+
+    def stop(self, msg: gantry_command_t) -> None:
+        self._publish_now = True
+        self.path, self.waypoint = [], None
+        self.command_seq = msg.seq
+        try:
+            for axis in range(3):
+                self.driver.quick_stop(axis)
+            self.driver.enable_all()   # quick stop active -> operation enabled, standing still
+            self.driver.read_positions()   # report where it stopped, not the last PDO
+            log.info("quick stop seq %d: stopped where it was", msg.seq)
+        except DriverError as exc:
+            self.latched_fault = f"quick stop failed: {exc}"
+            log.error("%s", self.latched_fault)
+
+    def fault_reset(self, msg: gantry_command_t) -> None:
+        self._publish_now = True
+        self.command_seq = msg.seq
+        self.path, self.waypoint = [], None
+        if not self.driver.is_open:
+            self._next_connect = 0.0
+            self.latched_fault = ""
+            return
+        try:
+            self.driver.enable_all()
+            for fb in self.driver.feedback:
+                fb.emcy_text = ""
+            self.latched_fault = ""
+            log.info("fault reset seq %d: drives operation enabled", msg.seq)
+        except DriverError as exc:
+            self.latched_fault = f"fault reset failed: {exc}"
+            log.error("%s", self.latched_fault)
+
+    # --- motion -----------------------------------------------------------------------
+    def _advance(self) -> None:
+        self._publish_now = True   # a command accepted or finished: tell the controller now
+        if not self.path:
+            self.waypoint = None
+            if self.active_command == gantry_command_t.HOME:
+                self.homed = True
+            self.active_command = -1
+            return
+        self.waypoint = self.path.pop(0)
+        current = self.driver.position_mm()
+        distances = [abs(self.waypoint[i] - current[i]) for i in range(3)]
+        longest = max(distances) or 1.0
+        try:
+            for axis in range(3):
+                if distances[axis] <= self.cfg.position_window_mm / 2:
+                    continue   # already there: no new set-point (saves four SDO transfers)
+                # scale each axis' speed so that all three arrive together (a straight line)
+                v = max(1.0, self.speed_mm_s * distances[axis] / longest)
+                self.driver.set_target(axis, self.cfg.mm_to_counts(axis, self.waypoint[axis]),
+                                       self.cfg.speed_to_counts(axis, v))
+        except DriverError as exc:
+            self.abort(f"move failed: {exc}")
+
+    def at_waypoint(self) -> bool:
+        if self.waypoint is None:
+            return True
+        for axis, fb in enumerate(self.driver.feedback):
+            window = max(2, self.cfg.position_window_mm * self.cfg.counts_per_mm[axis])
+            if not fb.statusword & c.SW_TARGET_REACHED:
+                return False
+            if abs(fb.position - self.cfg.mm_to_counts(axis, self.waypoint[axis])) > window:
+                return False
+        return True
+
+    def abort(self, reason: str) -> None:
+        self._publish_now = True
+        if self.path or self.waypoint is not None:
+            log.error("move seq %d aborted: %s", self.command_seq, reason)
+        self.path, self.waypoint = [], None
+        self.active_command = -1
+        if not self.latched_fault:
+            self.latched_fault = reason
+
+    # --- link -------------------------------------------------------------------------
+    def connect(self) -> None:
+        if self.channel_source is not None:
+            channel = self.channel_source()
+            if not channel:
+                self.link_problem = "the run file names no gantry channel (simulator not up?)"
+                return
+            self.driver.channel = channel
+            self.health.device = channel
+        try:
+            self.driver.open()
+            self.driver.start()
+            self.driver.wait_heartbeats(self.cfg.heartbeat_timeout_s + self.cfg.heartbeat_ms / 1e3)
+            self.driver.enable_all()
+        except DriverError as exc:
+            self.link_problem = str(exc)
+            self.driver.close()
+            log.warning("gantry not ready: %s (retrying every %.0f s)", exc, RECONNECT_PERIOD_S)
+            return
+        if self._was_connected:
+            self.health.reconnects += 1
+            log.info("CAN link to the drives is back")
+        self._was_connected = True
+        self.link_problem = ""
+
+    def check_link(self, now: float) -> None:
+        if not self.driver.is_open:
+            if now >= self._next_connect:
+                self._next_connect = now + RECONNECT_PERIOD_S
+                self.connect()
+            return
+        if not self.driver.link_alive():
+            self.link_problem = self.driver.link_error or "CAN link lost"
+            self.abort(self.link_problem)
+            self.driver.close()
+            self._next_connect = now + RECONNECT_PERIOD_S
+            return
+        silent = [f"drive {self.cfg.node_ids[a]} silent for {self.driver.heartbeat_age(a):.1f} s"
+                  for a in range(3)
+                  if self.driver.heartbeat_age(a) > self.cfg.heartbeat_timeout_s]
+        if silent:
+            if not self.link_problem:
+                log.error("heartbeat lost: %s", "; ".join(silent))
+            self.link_problem = "no heartbeat: " + "; ".join(silent)
+            self.abort(self.link_problem)
+            return
+        if self.link_problem:
+            # heartbeats are back: restart communication; the latched fault waits for a reset
+            try:
+                self.driver.start()
+                self.link_problem = ""
+                log.info("drives answer again; send FAULT_RESET to continue")
+            except DriverError as exc:
+                self.link_problem = str(exc)
+
+    def fault_text(self) -> str:
+        if self.latched_fault:
+            return self.latched_fault
+        for axis, fb in enumerate(self.driver.feedback):
+            state = c.state_from_statusword(fb.statusword)
+            if state in (c.State.FAULT, c.State.FAULT_REACTION_ACTIVE):
+                return fb.emcy_text or (f"drive {self.cfg.node_ids[axis]}: "
+                                        f"{c.describe_statusword(fb.statusword)}")
+        return ""
+
+    def state(self) -> int:
+        if not self.driver.is_open or self.link_problem:
+            return gantry_status_t.NO_LINK
+        if self.fault_text():
+            return gantry_status_t.FAULT
+        if any(c.state_from_statusword(fb.statusword) is not c.State.OPERATION_ENABLED
+               for fb in self.driver.feedback):
+            return gantry_status_t.DISABLED
+        if self.waypoint is not None or self.path:
+            return gantry_status_t.MOVING
+        return gantry_status_t.IDLE
+
+    # --- the loop body ----------------------------------------------------------------
+    def step(self, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        self.check_link(now)
+        while self.commands:
+            self.handle_command(self.commands.popleft())
+        if self.driver.is_open and not self.link_problem:
+            fault = self.fault_text()
+            if fault and (self.path or self.waypoint is not None):
+                self.abort(fault)
+            elif self.waypoint is not None and self.at_waypoint():
+                self._advance()
+        if self._publish_now or now - self._last_status >= STATUS_PERIOD_S:
+            self._last_status = now
+            self._publish_now = False
+            self.publish_status()
+        self.update_health()
+        self.health.tick()
+
+    def status(self) -> gantry_status_t:
+        msg = gantry_status_t()
+        msg.utime = utime_now()
+        self.status_seq += 1
+        msg.seq = self.status_seq
+        msg.command_seq = self.command_seq
+        msg.state = self.state()
+        msg.x_mm, msg.y_mm, msg.z_mm = self.driver.position_mm()
+        fb = self.driver.feedback
+        msg.target_reached = bool(self.waypoint is None and not self.path and
+                                  all(f.statusword & c.SW_TARGET_REACHED for f in fb))
+        msg.homed = self.homed
+        msg.statusword = [f.statusword - 0x10000 if f.statusword >= 0x8000 else f.statusword
+                          for f in fb]
+        msg.following_error = [max(-(2**31), min(2**31 - 1, f.following_error)) for f in fb]
+        if msg.state == gantry_status_t.NO_LINK:
+            msg.fault = self.link_problem or "not connected"
+        else:
+            msg.fault = self.fault_text()
+        return msg
+
+    def publish_status(self) -> None:
+        self.bus.publish(ch.GANTRY_STATUS, self.status())
+
+    def update_health(self) -> None:
+        k = self.driver.counters
+        self.health.rx_ok = k.frames
+        self.health.rx_errors = (k.unexpected_frames + k.error_frames + k.sdo_errors
+                                 + self.driver.garbage_lines())
+        state = self.state()
+        problems = []
+        if k.emcy:
+            problems.append(f"{k.emcy} EMCY")
+        if k.unexpected_frames:
+            problems.append(f"{k.unexpected_frames} unexpected frames")
+        if k.garbage_lines:
+            problems.append(f"{k.garbage_lines} garbled slcan lines")
+        if self.refused:
+            problems.append(f"{self.refused} refused commands (last: {self.last_refusal})")
+        if state == gantry_status_t.NO_LINK:
+            self.health.set(device_health_t.NO_LINK, self.link_problem or "not connected")
+        elif state == gantry_status_t.FAULT:
+            self.health.set(device_health_t.FAULT, self.fault_text())
+        elif problems:
+            self.health.set(device_health_t.DEGRADED, "running; " + ", ".join(problems))
+        else:
+            self.health.set(device_health_t.OK, "drives operation enabled")
+
+    def shutdown(self) -> None:
+        if self.driver.is_open and not self.link_problem:
+            for axis in range(3):
+                try:
+                    self.driver.write_controlword(axis, c.DISABLE_OPERATION)
+                except DriverError as exc:
+                    log.warning("could not disable drive %d: %s", self.cfg.node_ids[axis], exc)
+        self.driver.close()
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--channel", default="",
+                        help="CAN channel: slcan:/dev/ttyACM0, socketcan:can0, ... "
+                             "(default: the gantry of --run-file)")
+    parser.add_argument("--run-file", default="",
+                        help="a simulated cell's run file to take the channel from "
+                             "(re-read before every connection attempt)")
+    parser.add_argument("--bitrate", type=int, default=1_000_000)
+    parser.add_argument("--nodes", default="", help="node ids of X,Y,Z (default: cell file)")
+    parser.add_argument("--cell-file", default="", help="cell file (default: the built-in cell)")
+    parser.add_argument("--lcm-url", default=None, help="LCM URL (default: LCM_DEFAULT_URL)")
+
+
+def build(args: argparse.Namespace) -> tuple[Bus, GantryBridge]:
+    from dataclasses import replace
+
+    from cellctl.sim.runfile import RunFileError, read_run_file
+
+    cfg = load_gantry_config(args.cell_file or None)
+    if args.nodes:
+        nodes = tuple(int(n) for n in args.nodes.split(","))
+        if len(nodes) != 3:
+            raise SystemExit("--nodes takes three node ids: X,Y,Z")
+        cfg = replace(cfg, node_ids=nodes)
+    channel = args.channel
+    source = None
+    if args.run_file and not channel:
+        def source() -> str | None:
+            try:
+                return str(read_run_file(args.run_file)["ports"].get("gantry", "")) or None
+            except RunFileError as exc:
+                log.warning("%s", exc)
+                return None
+        channel = source() or "slcan:(from the run file)"
+    if not channel:
+        raise SystemExit("no CAN channel: give --channel or --run-file")
+    bus = Bus(args.lcm_url)
+    return bus, GantryBridge(bus, GantryDriver(channel, cfg, args.bitrate), cfg,
+                             channel_source=source)
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.getLogger("canopen").setLevel(logging.WARNING)
+    bus, bridge = build(args)
+    running = True
+
+    def on_signal(*_: object) -> None:
+        nonlocal running
+        running = False
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    notifier = SystemdNotifier()
+    bridge.step()
+    notifier.ready(f"gantry bridge on {bridge.driver.channel}")
+    log.info("gantry bridge on %s, LCM %s", bridge.driver.channel, bus.url or "default")
+    try:
+        while running:
+            try:
+                bus.handle(0.01)
+                bridge.step()
+            except Exception:  # a bridge never dies of one bad pass
+                log.exception("gantry bridge step failed; carrying on")
+                time.sleep(0.05)
+            notifier.watchdog()
+    finally:
+        notifier.stopping()
+        bridge.shutdown()
+    return 0

@@ -1,0 +1,252 @@
+"""`cellctl bridge gripper`: the Dynamixel XM430-W350 gripper on LCM.
+
+Publishes `gripper_status_t` on GRIPPER_STATUS at `--rate` Hz (20 by default): state OPEN /
+CLOSED / MOVING, FAULT (a latched hardware error, in words) or NO_LINK (port missing, servo
+silent), with present position and current. Accepts `gripper_command_t` on GRIPPER_COMMAND:
+OPEN and CLOSE (goal position and current limit, NaN = the configured ones; CLOSE uses the
+gentle `--close-current`), REBOOT (clears a hardware error) and TORQUE_OFF. `command_seq`
+is the seq of the last command carried out; a command that cannot be carried out (no link,
+hardware error) is rejected with its reason and does not change it. Health on
+HEALTH_GRIPPER once a second.
+
+    cellctl bridge gripper --port /dev/ttyUSB0 --baud 57600 --id 1
+    cellctl bridge gripper --run-file runs/sim.json           # against `cellctl sim run`
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+
+from cellctl.bus import Bus
+from cellctl.bus.channels import GRIPPER_COMMAND, GRIPPER_STATUS
+from cellctl.bus.health import Heartbeat, utime_now
+from cellctl.msgs import device_health_t, gripper_command_t, gripper_status_t
+from cellctl.notify import SystemdNotifier
+from firmware_bridge import add_port_arguments, port_resolver
+from firmware_bridge.gripper import protocol as p
+from firmware_bridge.gripper.driver import GripperDriver, GripperReading
+
+log = logging.getLogger("bridge.gripper")
+
+STATE_WORDS = {gripper_status_t.OPEN: "open", gripper_status_t.CLOSED: "closed",
+               gripper_status_t.MOVING: "moving", gripper_status_t.FAULT: "fault",
+               gripper_status_t.NO_LINK: "no link"}
+COMMAND_WORDS = {gripper_command_t.OPEN: "open", gripper_command_t.CLOSE: "close",
+                 gripper_command_t.REBOOT: "reboot", gripper_command_t.TORQUE_OFF: "torque off"}
+
+
+class GripperBridge:
+    """Maps one GripperDriver onto LCM; `step()` does one pass, `run()` loops until stopped."""
+
+    def __init__(self, bus: Bus, driver: GripperDriver, *, rate_hz: float = 20.0,
+                 open_deg: float = 90.0, closed_deg: float = 0.0,
+                 close_current_ma: float = 150.0, open_current_ma: float = 400.0,
+                 auto_reboot: bool = False) -> None:
+        self.bus = bus
+        self.driver = driver
+        self.period_s = 1.0 / rate_hz
+        self.open_deg = open_deg
+        self.closed_deg = closed_deg
+        self.close_current_ma = close_current_ma
+        self.open_current_ma = open_current_ma
+        self.auto_reboot = auto_reboot
+        self.seq = 0
+        self.command_seq = -1
+        self.intent: int | None = None      # OPEN or CLOSE, the last motion commanded
+        self.goal_deg = math.nan
+        self.reading = GripperReading()
+        self._awaiting_read = False         # a command went out since the last good read
+        self._next_publish = 0.0
+        self._last_auto_reboot = -math.inf
+        self.heartbeat = Heartbeat(bus, "gripper", device="Dynamixel XM430-W350")
+        bus.subscribe(GRIPPER_COMMAND, gripper_command_t, self.on_command)
+
+    # --- commands -----------------------------------------------------------------------------
+
+    def on_command(self, channel: str, msg: gripper_command_t) -> None:
+        words = COMMAND_WORDS.get(msg.command)
+        if words is None:
+            self.bus.reject(channel, f"unknown gripper command {msg.command}")
+            return
+        if not self.driver.ensure_link():
+            self.bus.reject(channel, f"gripper {words} (seq {msg.seq}) refused: no link "
+                                     f"({self.driver.link_reason})")
+            return
+        if msg.command == gripper_command_t.REBOOT:
+            ok = self.driver.reboot()
+            fresh = self.driver.read() if ok else GripperReading()
+            if fresh.ok:
+                self.reading = fresh
+            self.intent = None  # the servo holds where it is; its state follows its position
+        elif msg.command == gripper_command_t.TORQUE_OFF:
+            ok = self.driver.torque_off()
+        else:
+            if self.reading.hardware_error:
+                bits = p.hardware_error_words(self.reading.hardware_error)
+                self.bus.reject(channel, f"gripper {words} (seq {msg.seq}) refused: hardware "
+                                         f"error ({bits}), send REBOOT first")
+                return
+            closing = msg.command == gripper_command_t.CLOSE
+            goal = msg.goal_position_deg
+            if not math.isfinite(goal):
+                goal = self.closed_deg if closing else self.open_deg
+            current = msg.goal_current_ma
+            if not math.isfinite(current):
+                current = self.close_current_ma if closing else self.open_current_ma
+            ok = self.driver.move(goal, current)
+            if ok:
+                self.intent, self.goal_deg = msg.command, goal
+        if not ok:
+            self.bus.reject(channel, f"gripper {words} (seq {msg.seq}) failed: "
+                                     f"{self.driver.last_servo_error or self.driver.link_reason}")
+            return
+        self.command_seq = msg.seq
+        self._awaiting_read = True
+        log.info("gripper %s (seq %d) carried out", words, msg.seq)
+
+    # --- status --------------------------------------------------------------------------------
+
+    def step(self, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        if now < self._next_publish:
+            return
+        self._next_publish = max(self._next_publish + self.period_s, now - self.period_s)
+        if self.driver.ensure_link(now):
+            reading = self.driver.read()
+            if reading.ok:
+                self.reading = reading
+                self._awaiting_read = False
+                self._maybe_auto_reboot(now)
+        self.publish()
+        self._health()
+        self.heartbeat.tick()
+
+    def state_and_fault(self) -> tuple[int, str]:
+        d, r = self.driver, self.reading
+        if not d.connected:
+            return gripper_status_t.NO_LINK, f"no link to the gripper servo: {d.link_reason}"
+        if r.hardware_error:
+            return gripper_status_t.FAULT, (f"servo hardware error: "
+                                            f"{p.hardware_error_words(r.hardware_error)}; "
+                                            "send REBOOT to clear it")
+        if r.alert:
+            return gripper_status_t.FAULT, "servo reports a hardware alert"
+        if self._awaiting_read or r.moving:
+            return gripper_status_t.MOVING, ""
+        if self.intent == gripper_command_t.CLOSE:
+            return gripper_status_t.CLOSED, ""
+        if self.intent == gripper_command_t.OPEN:
+            return gripper_status_t.OPEN, ""
+        near_open = abs(r.position_deg - self.open_deg) < abs(r.position_deg - self.closed_deg)
+        return (gripper_status_t.OPEN if near_open else gripper_status_t.CLOSED), ""
+
+    def publish(self) -> gripper_status_t:
+        state, fault = self.state_and_fault()
+        r = self.reading if self.driver.connected else GripperReading()
+        msg = gripper_status_t()
+        msg.utime = utime_now()
+        msg.seq = self.seq
+        msg.command_seq = self.command_seq
+        msg.state = state
+        msg.torque_enabled = r.torque_enabled
+        msg.moving = r.moving
+        msg.present_position_deg = r.position_deg
+        msg.present_current_ma = r.current_ma
+        msg.goal_position_deg = self.goal_deg
+        msg.hardware_error = r.hardware_error & 0x7F
+        msg.fault = fault
+        self.seq += 1
+        self.bus.publish(GRIPPER_STATUS, msg)
+        return msg
+
+    def _maybe_auto_reboot(self, now: float) -> None:
+        if self.auto_reboot and self.reading.hardware_error and now - self._last_auto_reboot > 5:
+            self._last_auto_reboot = now
+            log.warning("gripper hardware error (%s): rebooting the servo by policy",
+                        p.hardware_error_words(self.reading.hardware_error))
+            self.driver.reboot()
+
+    def _health(self) -> None:
+        c = self.driver.counters
+        hb = self.heartbeat
+        hb.rx_ok, hb.rx_errors, hb.reconnects = c.ok, c.errors, c.reconnects
+        state, fault = self.state_and_fault()
+        comm = (f"{c.timeouts} timeouts, {c.corrupt} corrupt packets, {c.other} other errors"
+                if c.errors else "no communication errors")
+        if state == gripper_status_t.NO_LINK:
+            hb.set(device_health_t.NO_LINK, f"{fault} ({comm})")
+        elif state == gripper_status_t.FAULT:
+            hb.set(device_health_t.FAULT, f"{fault} ({comm})")
+        else:
+            hb.set(device_health_t.OK, f"{STATE_WORDS[state]} at "
+                                       f"{self.reading.position_deg:.1f} deg ({comm})")
+
+    def run(self, stop: threading.Event, notifier: SystemdNotifier | None = None) -> None:
+        """Serve until `stop` is set, pinging a systemd watchdog; a failing pass is logged."""
+        while not stop.is_set():
+            try:
+                wait = max(0.0, min(0.05, self._next_publish - time.monotonic()))
+                self.bus.drain(wait)
+                self.step()
+                if notifier is not None:
+                    notifier.watchdog()
+            except Exception:  # a bridge never dies of one bad pass
+                log.exception("gripper bridge step failed; carrying on")
+                time.sleep(0.05)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_port_arguments(parser, default_key="gripper")
+    parser.add_argument("--baud", type=int, default=57600)
+    parser.add_argument("--id", dest="dxl_id", type=int, default=1, help="Dynamixel ID")
+    parser.add_argument("--rate", type=float, default=20.0, help="status rate, Hz")
+    parser.add_argument("--open-deg", type=float, default=90.0)
+    parser.add_argument("--closed-deg", type=float, default=0.0)
+    parser.add_argument("--close-current", type=float, default=150.0,
+                        help="current limit of a gentle close, mA")
+    parser.add_argument("--open-current", type=float, default=400.0, help="mA")
+    parser.add_argument("--timeout-ms", type=float, default=100.0,
+                        help="how long to wait for a status packet")
+    parser.add_argument("--auto-reboot", action="store_true",
+                        help="reboot the servo by itself on a hardware error")
+    parser.add_argument("--lcm-url", default=None, help="LCM URL (default: LCM_DEFAULT_URL)")
+
+
+def run(args: argparse.Namespace) -> int:
+    driver = GripperDriver(port_resolver(args), baud=args.baud, dxl_id=args.dxl_id,
+                           timeout_ms=args.timeout_ms, goal_current_ma=args.close_current)
+    bus = Bus(args.lcm_url)
+    bridge = GripperBridge(bus, driver, rate_hz=args.rate, open_deg=args.open_deg,
+                           closed_deg=args.closed_deg, close_current_ma=args.close_current,
+                           open_current_ma=args.open_current, auto_reboot=args.auto_reboot)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    notifier = SystemdNotifier()
+    notifier.ready("gripper bridge running")
+    log.info("gripper bridge publishing on %s at %.0f Hz", GRIPPER_STATUS, args.rate)
+    bridge.run(stop, notifier)
+    notifier.stopping()
+    driver.close(reason="bridge stopped")
+    log.info("gripper bridge stopped")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    from cellctl.logs import setup_logging
+
+    parser = argparse.ArgumentParser(prog="cellctl bridge gripper", description=__doc__)
+    configure(parser)
+    args = parser.parse_args(argv)
+    setup_logging("gripper")
+    return run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""A&D EK-i / EW-i tray scale bridge (RS-232C via pyserial)."""

@@ -1,0 +1,192 @@
+"""`cellctl bridge scale`: one A&D scale on LCM.
+
+Publishes `scale_reading_t` on SCALE_<ID> at `--rate` Hz (10 by default) whatever the
+scale does: the latest reading, or ERROR (a bad line since the last publish, with the
+reason in words) or NO_LINK (port closed or silent). Accepts `scale_command_t` on
+SCALE_<ID>_COMMAND (zero, tare, request stable, stream on = stream mode, stream off =
+poll mode). Publishes `device_health_t` on HEALTH_SCALE_<ID> once a second.
+
+    cellctl bridge scale --id a --port /dev/ttyUSB0            # on the line
+    cellctl bridge scale --id a --run-file runs/sim.json      # against `cellctl sim run`
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import select
+import signal
+import sys
+import threading
+import time
+
+from cellctl.bus import Bus
+from cellctl.bus.channels import SCALE_COMMAND, SCALE_READING
+from cellctl.bus.health import Heartbeat, utime_now
+from cellctl.msgs import device_health_t, scale_command_t, scale_reading_t
+from cellctl.notify import SystemdNotifier
+from firmware_bridge import add_port_arguments, port_resolver
+from firmware_bridge.scale.driver import (
+    ERROR,
+    NO_LINK,
+    OVERLOAD,
+    STATUS_WORDS,
+    Observation,
+    ScaleDriver,
+    SerialSettings,
+)
+
+log = logging.getLogger("bridge.scale")
+
+COMMANDS = {
+    scale_command_t.ZERO: "Z",
+    scale_command_t.TARE: "T",
+    scale_command_t.REQUEST_STABLE: "S",
+}
+
+
+class ScaleBridge:
+    """Maps one ScaleDriver onto LCM; `step()` does one pass, `run()` loops until stopped."""
+
+    def __init__(self, bus: Bus, driver: ScaleDriver, scale_id: str, rate_hz: float = 10.0,
+                 ) -> None:
+        if scale_id not in SCALE_READING:
+            raise ValueError(f"scale id must be one of {sorted(SCALE_READING)}, got {scale_id!r}")
+        self.bus = bus
+        self.driver = driver
+        self.scale_id = scale_id
+        self.period_s = 1.0 / rate_hz
+        self.channel = SCALE_READING[scale_id]
+        self.seq = 0
+        self.commands_done = 0
+        self._next_publish = 0.0
+        self.heartbeat = Heartbeat(bus, f"scale_{scale_id}", device=f"A&D scale {scale_id}")
+        bus.subscribe(SCALE_COMMAND[scale_id], scale_command_t, self.on_command)
+
+    def on_command(self, channel: str, msg: scale_command_t) -> None:
+        if msg.scale_id and msg.scale_id != self.scale_id:
+            self.bus.reject(channel, f"command for scale {msg.scale_id!r} on scale "
+                                     f"{self.scale_id!r}'s channel")
+            return
+        if msg.command == scale_command_t.STREAM_ON:
+            self.driver.set_mode("stream")
+        elif msg.command == scale_command_t.STREAM_OFF:
+            self.driver.set_mode("poll")
+        elif msg.command in COMMANDS:
+            if not self.driver.send(COMMANDS[msg.command]):
+                self.bus.reject(channel, "scale link is down, command not sent")
+                return
+        else:
+            self.bus.reject(channel, f"unknown scale command {msg.command}")
+            return
+        self.commands_done += 1
+        log.info("scale %s: command %d (seq %d) sent", self.scale_id, msg.command, msg.seq)
+
+    def step(self, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        self.driver.service(now)
+        if now >= self._next_publish:
+            self._next_publish = max(self._next_publish + self.period_s, now - self.period_s)
+            self.publish(now)
+        self._health()
+        self.heartbeat.tick()
+
+    def publish(self, now: float) -> scale_reading_t:
+        errors = self.driver.take_errors()
+        obs: Observation = errors[-1] if errors else self.driver.observation(now)
+        msg = scale_reading_t()
+        msg.utime = utime_now()
+        msg.scale_id = self.scale_id
+        msg.seq = self.seq
+        msg.status = obs.status
+        msg.mass_g = obs.mass_g
+        msg.unit = obs.unit
+        msg.raw_line = obs.raw_line
+        msg.error = obs.error
+        self.seq += 1
+        self.bus.publish(self.channel, msg)
+        return msg
+
+    def _health(self) -> None:
+        d = self.driver
+        hb = self.heartbeat
+        hb.rx_ok, hb.rx_errors, hb.reconnects = d.rx_ok, d.rx_errors, d.reconnects
+        obs = d.observation()
+        if obs.status == NO_LINK:
+            hb.set(device_health_t.NO_LINK, obs.error)
+        elif obs.status == ERROR:
+            hb.set(device_health_t.DEGRADED, f"last line was bad: {obs.error}")
+        elif obs.status == OVERLOAD:
+            hb.set(device_health_t.DEGRADED, "scale overloaded")
+        else:
+            hb.set(device_health_t.OK, f"{STATUS_WORDS[obs.status]}, {obs.mass_g:g} g on "
+                                       f"{d.port_name}")
+
+    def run(self, stop: threading.Event, notifier: SystemdNotifier | None = None) -> None:
+        """Serve until `stop` is set, pinging a systemd watchdog; a failing step is logged."""
+        while not stop.is_set():
+            fds = [self.bus.fileno()]
+            port_fd = self.driver.fileno()
+            if port_fd is not None:
+                fds.append(port_fd)
+            wait = max(0.0, min(0.05, self._next_publish - time.monotonic()))
+            try:
+                select.select(fds, [], [], wait)
+                self.bus.drain(0.0)
+                self.step()
+                if notifier is not None:
+                    notifier.watchdog()
+            except Exception:  # a bridge never dies of one bad pass
+                log.exception("scale %s bridge step failed; carrying on", self.scale_id)
+                time.sleep(0.05)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--id", dest="scale_id", choices=sorted(SCALE_READING), required=True,
+                        help="which tray's scale")
+    add_port_arguments(parser, default_key="")
+    parser.add_argument("--baud", type=int, default=2400)
+    parser.add_argument("--bytesize", type=int, choices=(7, 8), default=7)
+    parser.add_argument("--parity", choices=("N", "E", "O"), default="E")
+    parser.add_argument("--stopbits", type=int, choices=(1, 2), default=1)
+    parser.add_argument("--mode", choices=("stream", "poll"), default="stream")
+    parser.add_argument("--rate", type=float, default=10.0, help="publish rate, Hz")
+    parser.add_argument("--silence-timeout", type=float, default=1.0,
+                        help="seconds without a line before the link counts as lost")
+    parser.add_argument("--lcm-url", default=None, help="LCM URL (default: LCM_DEFAULT_URL)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.run_key:
+        args.run_key = f"scale_{args.scale_id}"
+    settings = SerialSettings(args.baud, args.bytesize, args.parity, args.stopbits)
+    driver = ScaleDriver(port_resolver(args), settings=settings, mode=args.mode,
+                         poll_hz=args.rate, silence_timeout_s=args.silence_timeout)
+    bus = Bus(args.lcm_url)
+    bridge = ScaleBridge(bus, driver, args.scale_id, rate_hz=args.rate)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    notifier = SystemdNotifier()
+    notifier.ready(f"scale {args.scale_id} bridge running")
+    log.info("scale %s bridge publishing on %s at %.0f Hz", args.scale_id, bridge.channel,
+             args.rate)
+    bridge.run(stop, notifier)
+    notifier.stopping()
+    driver.close(reason="bridge stopped")
+    log.info("scale %s bridge stopped", args.scale_id)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    from cellctl.logs import setup_logging
+
+    parser = argparse.ArgumentParser(prog="cellctl bridge scale", description=__doc__)
+    configure(parser)
+    args = parser.parse_args(argv)
+    setup_logging(f"scale_{args.scale_id}")
+    return run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,187 @@
+"""The trained model set of one food: mass estimator, EE (paper), EE (out-of-fold), RND pair.
+
+`ModelSet.patch_scores` runs the per-patch computation over cropped candidates;
+`ModelSet.dense_scores` runs one dense pass per lattice phase over the tray image and reads
+the maps at the candidates. Both return the same `Scores` (tested equal within 1e-4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from cellctl.vision.inputs import (
+    InputNorm,
+    centre_shift,
+    crop_patches,
+    dense_tensor,
+    pad_region,
+    patch_tensor,
+)
+from models.fcn import (
+    CENTRE_PX,
+    LATTICE_PX,
+    PATCH_PX,
+    ErrorHead,
+    FCNet,
+    NetConfig,
+    block_means,
+    centre_heights,
+    dense_output_shape,
+    frozen,
+)
+
+RND_DIM = 16
+RND_CLIP = 5.0
+
+
+@dataclass
+class Scores:
+    """Per-candidate model outputs, in grams (mass, ee, ee_oof) and RND error units (rnd)."""
+
+    mass: np.ndarray
+    ee: np.ndarray
+    ee_oof: np.ndarray
+    rnd: np.ndarray
+
+    def select(self, index: np.ndarray) -> Scores:
+        return Scores(self.mass[index], self.ee[index], self.ee_oof[index], self.rnd[index])
+
+
+class ModelSet:
+    """All networks of one food plus the normalisation they were trained with."""
+
+    def __init__(self, cfg: NetConfig, norm: InputNorm, rnd_norm: InputNorm,
+                 mass_mean: float, mass_std: float, seed: int = 0) -> None:
+        torch.manual_seed(seed)
+        self.cfg = cfg
+        self.norm = norm
+        self.rnd_norm = rnd_norm
+        self.mass_mean = float(mass_mean)
+        self.mass_std = float(mass_std)
+        self.mass = FCNet(cfg)
+        self.ee = ErrorHead(cfg)
+        self.ee_oof = ErrorHead(cfg)
+        rnd_cfg = NetConfig(**{**cfg.to_dict(), "out_dim": RND_DIM, "dropout": 0.0})
+        self.rnd_target = frozen(FCNet(rnd_cfg))
+        self.rnd_predictor = FCNet(rnd_cfg)
+
+    # -- persistence ---------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {"mass": self.mass.state_dict(), "ee": self.ee.state_dict(),
+                "ee_oof": self.ee_oof.state_dict(), "rnd_target": self.rnd_target.state_dict(),
+                "rnd_predictor": self.rnd_predictor.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name in ("mass", "ee", "ee_oof", "rnd_target", "rnd_predictor"):
+            getattr(self, name).load_state_dict(state[name])
+
+    def meta(self) -> dict:
+        return {"net": self.cfg.to_dict(), "norm": self.norm.to_dict(),
+                "rnd_norm": self.rnd_norm.to_dict(), "mass_mean": self.mass_mean,
+                "mass_std": self.mass_std}
+
+    @classmethod
+    def from_meta(cls, meta: dict, state: dict) -> ModelSet:
+        ms = cls(NetConfig.from_dict(meta["net"]), InputNorm.from_dict(meta["norm"]),
+                 InputNorm.from_dict(meta["rnd_norm"]), meta["mass_mean"], meta["mass_std"])
+        ms.load_state_dict(state)
+        ms.eval()
+        return ms
+
+    def eval(self) -> ModelSet:
+        for net in (self.mass, self.ee, self.ee_oof, self.rnd_target, self.rnd_predictor):
+            net.eval()
+        return self
+
+    @property
+    def dense_capable(self) -> bool:
+        return self.cfg.height_mode == "relative"
+
+    # -- scoring -------------------------------------------------------------------------
+    @torch.no_grad()
+    def patch_scores(self, rgb: np.ndarray, height: np.ndarray, batch: int = 128) -> Scores:
+        """Score patches (N x 150 x 150 x 3 uint8, N x 150 x 150 absolute height mm)."""
+        parts = []
+        for start in range(0, len(rgb), batch):
+            r, h = rgb[start:start + batch], height[start:start + batch]
+            x = patch_tensor(r, h, self.norm)
+            xr = patch_tensor(r, h, self.rnd_norm)
+            feat = self.mass.features(x)
+            blocks = _blocks(x) if self.dense_capable else None
+            mass = self.mass.head(feat, blocks).flatten(1)[:, 0]
+            ee = self.ee.forward_features(feat, blocks)[:, 0]
+            ee_oof = self.ee_oof.forward_features(feat, blocks)[:, 0]
+            rnd = ((self.rnd_predictor(xr) - self.rnd_target(xr)) ** 2).mean(1)
+            parts.append(torch.stack([mass, ee, ee_oof, rnd], 1).double().numpy())
+        out = np.concatenate(parts) if parts else np.zeros((0, 4))
+        return self._to_units(out)
+
+    def patch_scores_at(self, rgb_img: np.ndarray, height_img: np.ndarray, us: np.ndarray,
+                        vs: np.ndarray, batch: int = 128) -> Scores:
+        """Crop every candidate from the image and score the patches (the reference path)."""
+        parts = []
+        for start in range(0, len(us), batch):
+            r, h = crop_patches(rgb_img, height_img, us[start:start + batch],
+                                vs[start:start + batch])
+            parts.append(self.patch_scores(r, h, batch))
+        return _concat(parts)
+
+    @torch.no_grad()
+    def dense_scores(self, rgb_img: np.ndarray, height_img: np.ndarray, us: np.ndarray,
+                     vs: np.ndarray) -> Scores:
+        """One dense pass per 10 px lattice phase, read at the integer candidates (us, vs)."""
+        us = np.asarray(us, np.int64)
+        vs = np.asarray(vs, np.int64)
+        if not self.dense_capable:
+            return self.patch_scores_at(rgb_img, height_img, us, vs)
+        out = np.zeros((len(us), 4))
+        phases = (us % LATTICE_PX) * LATTICE_PX + (vs % LATTICE_PX)
+        for phase in np.unique(phases):
+            idx = np.flatnonzero(phases == phase)
+            u0, v0 = int(us[idx].min()), int(vs[idx].min())
+            width = int(us[idx].max()) - u0 + PATCH_PX
+            height = int(vs[idx].max()) - v0 + PATCH_PX
+            r = pad_region(rgb_img, u0 - CENTRE_PX, v0 - CENTRE_PX, width, height)
+            h = pad_region(height_img, u0 - CENTRE_PX, v0 - CENTRE_PX, width, height)
+            maps = self._dense_maps(r, h)
+            rows = (vs[idx] - v0) // LATTICE_PX
+            cols = (us[idx] - u0) // LATTICE_PX
+            out[idx] = maps[:, rows, cols].T
+        return self._to_units(out)
+
+    def _dense_maps(self, rgb: np.ndarray, height: np.ndarray) -> np.ndarray:
+        """4 x H' x W' raw maps (normalised mass, ee, ee_oof, rnd) over one image region."""
+        x = dense_tensor(rgb, height, self.norm)
+        xr = dense_tensor(rgb, height, self.rnd_norm)
+        rows, cols = dense_output_shape(x.shape[2], x.shape[3])
+        feat = self.mass.features(x, dense=True)
+        hc = x[:, 3:4]
+        blocks = block_means(hc)
+        centre = centre_heights(hc, rows, cols) + centre_shift(self.norm)
+        mass = self.mass.head(feat, blocks, centre, dense=True)[:, :, :rows, :cols]
+        ee = self.ee.dense_features(feat, blocks, centre, rows, cols)
+        ee_oof = self.ee_oof.dense_features(feat, blocks, centre, rows, cols)
+        shift = centre_shift(self.rnd_norm)
+        rnd = ((self.rnd_predictor.dense(xr, shift) - self.rnd_target.dense(xr, shift)) ** 2)
+        rnd = rnd.mean(1, keepdim=True)
+        return torch.cat([mass, ee, ee_oof, rnd], 1)[0].double().numpy()
+
+    def _to_units(self, raw: np.ndarray) -> Scores:
+        return Scores(mass=raw[:, 0] * self.mass_std + self.mass_mean,
+                      ee=raw[:, 1] * self.mass_std, ee_oof=raw[:, 2] * self.mass_std,
+                      rnd=raw[:, 3].copy())
+
+
+def _blocks(x: torch.Tensor) -> torch.Tensor:
+    return block_means(x[:, 3:4])
+
+
+def _concat(parts: list[Scores]) -> Scores:
+    if not parts:
+        empty = np.zeros(0)
+        return Scores(empty, empty, empty, empty)
+    return Scores(*(np.concatenate([getattr(p, k) for p in parts])
+                    for k in ("mass", "ee", "ee_oof", "rnd")))

@@ -1,0 +1,258 @@
+"""The small fully convolutional network behind the mass, EE and RND models.
+
+One architecture, two ways to run it:
+
+* **patch** — input N x C x 150 x 150, one patch per candidate, output N x out_dim.
+* **dense** — input 1 x C x H x W, the whole tray image, output out_dim x H' x W' on a
+  lattice of pitch `LATTICE_PX` (10 px): output (i, j) is exactly the patch result for the
+  patch whose top-left pixel is (10 j, 10 i) of the input, i.e. the candidate centred at
+  (10 j + 75, 10 i + 75).
+
+Receptive field = the 150 px patch, and no layer pads, so the dense pass sees exactly the
+pixels a patch would. Strided layers are turned into dilated ones in the dense pass
+("shift and stitch"), which keeps the output on the 10 px lattice.
+
+The patch's height is relative to its centre pixel (the paper). That subtraction is a
+per-candidate constant, which a shared dense pass cannot apply before a non-linearity, so
+height enters the network by two routes that are both invariant to — or linear in — it:
+
+1. the first conv's height kernels are constrained to sum to zero (each output channel's
+   height weights have their mean removed in the forward pass), so conv(h - h_c) = conv(h)
+   exactly: this route sees slopes, edges and holes, never the absolute level;
+2. the 10 x 10 block means of the height map (15 x 15 per patch) go *linearly* into the
+   head's first layer; there conv(b - h_c) = conv(b) - h_c * sum(kernel) per output, which
+   the dense pass applies with the centre height of each output's own candidate. This
+   route gives the head the relative height profile under and around the gripper.
+
+Shapes, patch path: 150 -conv1 k10 s10-> 15 -conv2 k4-> 12 -maxpool 2-> 6 -conv3 k3-> 4
+-head k4-> 1; block means 15 -head k15-> 1. Dense: the same, with the pool at stride 1 and
+conv3 / head at dilation 2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812  (the PyTorch convention)
+from torch import nn
+
+PATCH_PX = 150
+CENTRE_PX = PATCH_PX // 2          # the centre pixel of an even patch, as vision.patches.crop
+LATTICE_PX = 10                    # conv1 stride: the dense output pitch in pixels
+BLOCKS = PATCH_PX // LATTICE_PX    # 15 blocks across a patch
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Sizes of one network. Few channels on purpose: 50-200 samples is the regime."""
+
+    c1: int = 8
+    c2: int = 16
+    c3: int = 16
+    hidden: int = 16
+    out_dim: int = 1
+    dropout: float = 0.2
+    # "relative": RGB + one height channel (zero-sum first-layer height kernels and a linear
+    # block-mean route; dense path exact). "colormap": RGB + the pseudo-coloured relative
+    # height as 3 more channels (the paper's input); per-patch only, no dense path.
+    height_mode: str = "relative"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> NetConfig:
+        return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})
+
+    @property
+    def in_channels(self) -> int:
+        return 4 if self.height_mode == "relative" else 6
+
+
+class Stem(nn.Module):
+    """conv1 (10 x 10, stride 10) -> conv2 (4 x 4) -> max-pool 2 -> conv3 (3 x 3): C3 x 4 x 4."""
+
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        self.relative = cfg.height_mode == "relative"
+        self.conv1 = nn.Conv2d(cfg.in_channels, cfg.c1, LATTICE_PX, stride=LATTICE_PX)
+        self.conv2 = nn.Conv2d(cfg.c1, cfg.c2, 4)
+        self.conv3 = nn.Conv2d(cfg.c2, cfg.c3, 3)
+
+    def conv1_weight(self) -> torch.Tensor:
+        w = self.conv1.weight
+        if not self.relative:
+            return w
+        height = w[:, 3:4] - w[:, 3:4].mean(dim=(2, 3), keepdim=True)  # zero-sum height kernels
+        return torch.cat([w[:, :3], height], dim=1)
+
+    def first(self, x: torch.Tensor, codes: torch.Tensor | None = None) -> torch.Tensor:
+        """conv1, optionally on flipped patches without flipping the (large) input.
+
+        Because 150 = 15 x 10 exactly, conv1(flip(x)) = flip(conv1 with the flipped kernel
+        (x)) on the 15 x 15 block grid: each flip group is convolved with its flipped kernel
+        and only the small 15 x 15 output is flipped. Sorted codes (as the trainer makes
+        them) need no copy of the input.
+        codes: per patch, bit 0 = left-right flip, bit 1 = up-down flip.
+        """
+        w = self.conv1_weight()
+        if codes is None:
+            return F.conv2d(x, w, self.conv1.bias, stride=LATTICE_PX)
+        order = torch.argsort(codes, stable=True)
+        is_sorted = bool(torch.all(codes[1:] >= codes[:-1])) if len(codes) > 1 else True
+        xs, cs = (x, codes) if is_sorted else (x[order], codes[order])
+        counts = torch.bincount(cs, minlength=4).tolist()
+        parts, start = [], 0
+        for code, count in enumerate(counts):
+            if count == 0:
+                continue
+            dims = [d for bit, d in ((1, 3), (2, 2)) if code & bit]
+            kernel = w.flip(dims) if dims else w
+            y = F.conv2d(xs[start:start + count], kernel, self.conv1.bias, stride=LATTICE_PX)
+            parts.append(y.flip(dims) if dims else y)
+            start += count
+        y = torch.cat(parts)
+        if not is_sorted:
+            y = y[torch.argsort(order)]
+        return y
+
+    def forward(self, x: torch.Tensor, dense: bool = False,
+                codes: torch.Tensor | None = None) -> torch.Tensor:
+        y = F.relu(self.first(x, codes))
+        y = F.relu(self.conv2(y))
+        if dense:
+            y = F.max_pool2d(y, 2, stride=1)
+            return F.relu(F.conv2d(y, self.conv3.weight, self.conv3.bias, dilation=2))
+        y = F.max_pool2d(y, 2, stride=2)
+        return F.relu(self.conv3(y))
+
+
+class Head(nn.Module):
+    """Stem features (4 x 4) + relative block-mean heights (15 x 15) -> hidden -> out_dim."""
+
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        self.relative = cfg.height_mode == "relative"
+        self.conv_f = nn.Conv2d(cfg.c3, cfg.hidden, 4)
+        self.conv_h = nn.Conv2d(1, cfg.hidden, BLOCKS, bias=False) if self.relative else None
+        self.drop = nn.Dropout(cfg.dropout)
+        self.fc = nn.Conv2d(cfg.hidden, cfg.hidden, 1)
+        self.out = nn.Conv2d(cfg.hidden, cfg.out_dim, 1)
+
+    def forward(self, feat: torch.Tensor, blocks: torch.Tensor | None,
+                centre: torch.Tensor | None = None, dense: bool = False) -> torch.Tensor:
+        if dense:
+            z = F.conv2d(feat, self.conv_f.weight, self.conv_f.bias, dilation=2)
+        else:
+            z = self.conv_f(feat)
+        if self.conv_h is not None:
+            assert blocks is not None
+            zh = self.conv_h(blocks)
+            if dense:
+                assert centre is not None  # N x 1 x H' x W': each output's own centre height
+                zh = zh - centre * self.conv_h.weight.sum(dim=(1, 2, 3)).view(1, -1, 1, 1)
+            rows, cols = min(z.shape[2], zh.shape[2]), min(z.shape[3], zh.shape[3])
+            z = z[:, :, :rows, :cols] + zh[:, :, :rows, :cols]
+        z = self.drop(F.relu(z))
+        z = self.drop(F.relu(self.fc(z)))
+        return self.out(z)
+
+
+def flip_by_codes(y: torch.Tensor, codes: torch.Tensor) -> torch.Tensor:
+    """Flip each item of N x C x H x W left-right (code bit 0) and up-down (code bit 1)."""
+    lr = (codes & 1).bool().view(-1, 1, 1, 1)
+    ud = (codes & 2).bool().view(-1, 1, 1, 1)
+    y = torch.where(lr, y.flip(3), y)
+    return torch.where(ud, y.flip(2), y)
+
+
+def random_codes(n: int, rng) -> torch.Tensor:
+    """Flip codes for augmentation: each axis flipped with probability 0.5, independently.
+
+    Sorted, so that FCNet can convolve each flip group as a slice of the batch; the batch's
+    order carries no meaning (the trainer shuffles which samples go into it).
+    """
+    codes = rng.integers(0, 2, n) + 2 * rng.integers(0, 2, n)
+    return torch.from_numpy(np.sort(codes)).long()
+
+
+def block_means(height: torch.Tensor) -> torch.Tensor:
+    """Mean of each 10 x 10 block (patch: N x 1 x 15 x 15; dense: on the 10 px lattice)."""
+    return F.avg_pool2d(height, LATTICE_PX, stride=LATTICE_PX)
+
+
+def centre_heights(height: torch.Tensor, rows: int, cols: int) -> torch.Tensor:
+    """The centre height of the candidate behind each dense output (i, j)."""
+    c = height[:, :, CENTRE_PX::LATTICE_PX, CENTRE_PX::LATTICE_PX]
+    return c[:, :, :rows, :cols]
+
+
+def dense_output_shape(height_px: int, width_px: int) -> tuple[int, int]:
+    """Rows and columns of the dense map for an input of this size (patches fully inside)."""
+    return ((height_px - PATCH_PX) // LATTICE_PX + 1, (width_px - PATCH_PX) // LATTICE_PX + 1)
+
+
+class FCNet(nn.Module):
+    """Stem + head: the mass estimator, the RND target and the RND predictor."""
+
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.stem = Stem(cfg)
+        self.head = Head(cfg)
+
+    def features(self, x: torch.Tensor, dense: bool = False) -> torch.Tensor:
+        return self.stem(x, dense=dense)
+
+    def forward(self, x: torch.Tensor, codes: torch.Tensor | None = None) -> torch.Tensor:
+        """Patch path: N x C x 150 x 150 (height relative to the centre) -> N x out_dim.
+
+        codes: optional per-patch flip codes (augmentation), equal to flipping x itself.
+        """
+        blocks = block_means(x[:, 3:4]) if self.head.relative else None
+        if blocks is not None and codes is not None:
+            blocks = flip_by_codes(blocks, codes)
+        return self.head(self.stem(x, codes=codes), blocks).flatten(1)
+
+    def dense(self, x: torch.Tensor, centre_shift: float = 0.0) -> torch.Tensor:
+        """Dense path: 1 x C x H x W (absolute height) -> 1 x out_dim x H' x W'.
+
+        centre_shift: added to the centre pixel's height channel before it is subtracted
+        (inputs.centre_shift: the patch path whitens h - h_c, the dense one h).
+        """
+        if not self.head.relative:
+            raise ValueError("a colormap-input network has no dense path; score per patch")
+        rows, cols = dense_output_shape(x.shape[2], x.shape[3])
+        height = x[:, 3:4]
+        out = self.head(self.stem(x, dense=True), block_means(height),
+                        centre_heights(height, rows, cols) + centre_shift, dense=True)
+        return out[:, :, :rows, :cols]
+
+
+class ErrorHead(nn.Module):
+    """EE: its own head on the mass model's (frozen) stem; predicts |y - y_hat| >= 0.
+
+    Sharing the stem (a) keeps EE as cheap as one head in the dense pass and (b) is a
+    strong regulariser at 50-200 samples: only the head's few hundred weights fit the
+    residuals, on features already shaped by the mass task.
+    """
+
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        self.head = Head(NetConfig(**{**cfg.to_dict(), "out_dim": 1}))
+
+    def forward_features(self, feat: torch.Tensor, blocks: torch.Tensor | None) -> torch.Tensor:
+        return F.softplus(self.head(feat, blocks)).flatten(1)
+
+    def dense_features(self, feat: torch.Tensor, blocks: torch.Tensor,
+                       centre: torch.Tensor, rows: int, cols: int) -> torch.Tensor:
+        out = F.softplus(self.head(feat, blocks, centre, dense=True))
+        return out[:, :, :rows, :cols]
+
+
+def frozen(module: nn.Module) -> nn.Module:
+    for p in module.parameters():
+        p.requires_grad_(False)
+    return module.eval()

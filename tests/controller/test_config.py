@@ -1,0 +1,60 @@
+"""controller.toml and cell.toml are validated on load, with errors that name the field."""
+
+from __future__ import annotations
+
+import pytest
+
+from cellctl.controller.config import (
+    ConfigError,
+    load_cell,
+    load_controller,
+    parse_controller,
+)
+
+
+def test_packaged_files_load():
+    cfg = load_controller()
+    cell = load_cell()
+    assert cfg.timeouts.gripper_s > 0 and cfg.fill.max_captures >= 1
+    assert set(cell.trays) == {"a", "b"}
+    assert cell.trays["a"].marker_ids == (0, 1, 2, 3)
+
+
+@pytest.mark.parametrize("data, field", [
+    ({"timeouts": {"gripper_s": -1.0}}, "timeouts.gripper_s"),
+    ({"timeouts": {"camera_s": "fast"}}, "timeouts.camera_s"),
+    ({"retries": {"gantry": 1.5}}, "retries.gantry"),
+    ({"fill": {"max_captures": 0}}, "fill.max_captures"),
+    ({"fill": {"max_inpaint_fraction": 2.0}}, "fill.max_inpaint_fraction"),
+    ({"orders": {"planner_error": "shrug"}}, "orders.planner_error"),
+    ({"orders": {"rules": []}}, "orders.rules"),
+    ({"motion": {"x_min_mm": 10.0, "x_max_mm": 5.0}}, "motion.x_min_mm"),
+    ({"trays": {"min_markers": 5}}, "trays.min_markers"),
+    ({"timeout": {}}, "timeout"),
+    ({"rates": {"state_hz": True}}, "rates.state_hz"),
+])
+def test_bad_values_name_their_field(data, field):
+    with pytest.raises(ConfigError) as err:
+        parse_controller(data)
+    assert field in str(err.value)
+
+
+def test_bad_cell_file_names_the_field(tmp_path):
+    text = (load_cell.__globals__["DEFAULT_CELL"]).read_text()
+    bad = tmp_path / "cell.toml"
+    bad.write_text(text.replace("marker_ids = [4, 5, 6, 7]", "marker_ids = [0, 5, 6, 7]"))
+    with pytest.raises(ConfigError, match="marker_ids"):
+        load_cell(bad)
+    bad.write_text(text.replace('"DICT_4X4_50"', '"DICT_NOPE"'))
+    with pytest.raises(ConfigError, match="aruco_dictionary"):
+        load_cell(bad)
+    bad.write_text(text.replace("mm_per_px = 1.0", "mm_per_px = 0"))
+    with pytest.raises(ConfigError, match="camera.mm_per_px"):
+        load_cell(bad)
+
+
+def test_not_toml_is_a_clear_error(tmp_path):
+    bad = tmp_path / "controller.toml"
+    bad.write_text("[timeouts\ngripper_s = ")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_controller(bad)

@@ -1,0 +1,115 @@
+"""Trays from ArUco markers alone; depth holes filled by averaging, then inpainting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cellctl.controller.clock import FakeClock
+from cellctl.controller.config import load_cell
+from cellctl.mocks.camera import MockCamera
+from cellctl.mocks.world import MockWorld
+from cellctl.vision.aruco import TrayNotFound, find_trays
+from cellctl.vision.fill import DepthAverager, fill_depth, inpaint_depth
+from cellctl.vision.frames import Frame
+
+
+@pytest.fixture(scope="module")
+def camera():
+    from cellctl.bus import Bus
+
+    geometry = load_cell()
+    return MockCamera(Bus("memq://"), FakeClock(), MockWorld(geometry))
+
+
+def test_trays_found_where_the_geometry_puts_them(camera):
+    geometry = camera.world.geometry
+    regions = find_trays(camera.render(), geometry)
+    for name, tray in geometry.trays.items():
+        x0, y0, x1, y1 = tray.inner_rect_mm
+        expected = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+        assert np.abs(regions[name].corners_px - expected).max() < 1.0
+        assert regions[name].markers_seen == list(tray.marker_ids)
+
+
+def test_trays_follow_the_markers_when_the_image_shifts(camera):
+    frame = camera.render()
+    shifted = np.full_like(frame.rgb, 175)
+    shifted[:, 15:] = frame.rgb[:, :-15]
+    regions = find_trays(Frame(shifted, frame.depth_mm, 1.0, 0.0, 0.0, 900.0),
+                         camera.world.geometry)
+    assert regions["a"].corners_px[0, 0] == pytest.approx(60.0 + 15.0, abs=1.0)
+    assert regions["b"].rect_mm[0] == pytest.approx(770.0 + 15.0, abs=1.0)
+
+
+def test_three_markers_are_enough_and_two_are_not(camera):
+    geometry = camera.world.geometry
+    frame = camera.render()
+    covered = frame.rgb.copy()
+    covered[0:70, 0:60] = 175            # marker 0 (tray a, top-left) hidden
+    regions = find_trays(Frame(covered, frame.depth_mm, 1.0, 0.0, 0.0, 900.0), geometry)
+    assert regions["a"].markers_seen == [1, 2, 3]
+    assert abs(regions["a"].rect_mm[0] - 60.0) < 1.5
+    covered[0:70, 660:720] = 175         # marker 1 hidden too
+    with pytest.raises(TrayNotFound, match=r"tray a: saw 2 of its 4.*\[0, 1\]"):
+        find_trays(Frame(covered, frame.depth_mm, 1.0, 0.0, 0.0, 900.0), geometry)
+
+
+def test_no_markers_at_all(camera):
+    frame = camera.render(hide_markers=True)
+    with pytest.raises(TrayNotFound, match="saw 0 of its 4"):
+        find_trays(frame, camera.world.geometry)
+
+
+def _surface(shape=(120, 160)):
+    v, u = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float32)
+    return (800.0 + 5.0 * np.sin(u / 20.0) + 3.0 * np.cos(v / 15.0)).astype(np.float32)
+
+
+def test_averaging_fills_holes_that_move_between_captures():
+    truth = _surface()
+    v, u = np.mgrid[0:truth.shape[0], 0:truth.shape[1]]
+    captures = []
+    for i in range(3):          # each capture misses a different quarter of the pixels
+        d = truth.copy()
+        d[(u + v) % 4 == i] = np.nan
+        captures.append(d)
+    result = fill_depth(captures, max_captures=5, max_inpaint_fraction=0.0)
+    assert result.ok and not result.inpainted and result.captures == 2
+    assert np.all(np.isfinite(result.depth_mm))
+    assert np.allclose(result.depth_mm, truth, atol=1e-3)
+
+
+def test_holes_that_stay_are_inpainted_from_their_surroundings():
+    truth = _surface()
+    d = truth.copy()
+    d[50:56, 70:78] = np.nan
+    result = fill_depth([d, d.copy(), d.copy()], max_captures=5, max_inpaint_fraction=0.05)
+    assert result.ok and result.inpainted
+    assert result.captures == 2          # the second capture filled nothing: stop early
+    assert np.abs(result.depth_mm - truth).max() < 2.5   # surface spans 16 mm
+
+
+def test_too_many_holes_are_not_trusted():
+    rng = np.random.default_rng(1)
+    truth = _surface()
+    captures = []
+    for _ in range(5):
+        d = truth.copy()
+        d[rng.random(d.shape) < 0.9] = np.nan
+        captures.append(d)
+    result = fill_depth(captures, max_captures=5, max_inpaint_fraction=0.05)
+    assert not result.ok and result.depth_mm is None
+    assert "% holes after 5 capture(s)" in result.reason
+
+
+def test_averager_refuses_captures_of_another_size():
+    avg = DepthAverager()
+    avg.add(np.zeros((4, 4), np.float32))
+    with pytest.raises(ValueError, match="earlier ones"):
+        avg.add(np.zeros((5, 4), np.float32))
+
+
+def test_inpaint_of_nothing_valid_is_an_error():
+    with pytest.raises(ValueError, match="no valid pixel"):
+        inpaint_depth(np.full((4, 4), np.nan, np.float32))

@@ -1,0 +1,58 @@
+"""The in-process fast path gives the same grasp outcomes as the full stack for one seed.
+
+The full stack (`cellctl collect`: the simulated cell behind its wires, the bridges, the
+controller) collects a few random grasps into a sample store; the fast path then runs the
+same plant seed and replays those grasp points through the controller's decision functions.
+Same pick trays, same insertion heights, same scale-measured masses: the fast path measures
+what the cell would have measured. Skipped, with the reason, until `cellctl.ops.collect`
+(the lead's full-stack collection) exists.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+collect_mod = pytest.importorskip(
+    "cellctl.ops.collect", reason="the full-stack `cellctl collect` (cellctl.ops.collect) is not "
+                                  "built yet; the fast path is checked against it when it lands")
+
+from cellctl.data.store import SampleStore  # noqa: E402
+from cellctl.evaluation.harness import make_sim  # noqa: E402
+from cellctl.evaluation.plant import FastCell  # noqa: E402
+
+CYCLES = 4
+SEED = 5
+
+
+@pytest.mark.hub
+@pytest.mark.slow
+def test_fast_path_replays_the_full_stack(tmp_path) -> None:
+    db = tmp_path / "full.sqlite"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run(
+        [sys.executable, "-m", "cellctl.cli", "collect", "--sim", "--food", "coffee",
+         "--cycles", str(CYCLES), "--seed", str(SEED), "--db", str(db)],
+        capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    with SampleStore(db) as store:
+        full = store.load("coffee")
+    assert len(full) == CYCLES
+
+    cell = FastCell(make_sim("coffee", SEED), seed=SEED)
+    points = iter([(s.x_mm, s.y_mm) for s in full])
+
+    def replay(frame, region, tray, rng):
+        x, y = next(points)
+        return x, y, None
+
+    for sample in full:
+        out, _ = cell.run_cycle(replay)
+        assert out.pick_tray == sample.pick_tray
+        assert out.z_mm == pytest.approx(sample.z_mm, abs=0.5)
+        assert out.pick_delta_g == sample.pick_delta_g
+        assert out.place_delta_g == sample.place_delta_g
+        assert out.mass_g == sample.mass_g

@@ -1,0 +1,135 @@
+"""The CI version of the evaluation: small sizes, few attempts, one seed — invariants that
+must hold whatever the physics: rates in [0, 1], random <= oracle, the oracle >= 0.95 at
+10 % for the mean target, and success judged by the scales (garbage predictions do not move
+the judged success)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+import pytest
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+pytest.importorskip("cellctl.sim.camera", reason="the simulated camera (issue 3) is not there yet")
+pytest.importorskip("cellctl.planner.planner", reason="the planner (issue 5) is not there yet")
+
+import torch  # noqa: E402
+
+from cellctl.evaluation import harness, learning_api  # noqa: E402
+from cellctl.evaluation.harness import EvalConfig, Evaluation  # noqa: E402
+from cellctl.evaluation.records import validate_record  # noqa: E402
+from cellctl.training.fit import FitOptions  # noqa: E402
+from models.fcn import NetConfig  # noqa: E402
+
+torch.set_num_threads(1)
+
+QUICK_TRAIN = {
+    "fit": FitOptions(max_epochs=15, max_steps=120, patience=5),
+    "head_fit": FitOptions(lr=3e-3, batch_size=64, max_epochs=15, max_steps=120, patience=5),
+    "k_folds": 2,
+    "net": NetConfig(c1=4, c2=8, c3=8, hidden=8),
+}
+
+
+def _config(tmp_path, methods, attempts, sizes=(40,)) -> EvalConfig:
+    return EvalConfig(foods=["coffee"], sizes=list(sizes), methods=list(methods),
+                      attempts=attempts, seeds=1, collect_n=60, train_n=50,
+                      workdir=tmp_path, train_options=dict(QUICK_TRAIN), progress=False)
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    workdir = tmp_path_factory.mktemp("quick_eval")
+    cfg = _config(workdir, ["random", "baseline", "ee", "rnd", "oracle"], attempts=12)
+    records, meta = Evaluation(cfg).run()
+    return cfg, records, meta
+
+
+def _rec(records, method, label="mean", tol=10.0):
+    return next(r for r in records if r["method"] == method and r["target_label"] == label
+                and r["tol_pct"] == tol)
+
+
+def test_every_record_is_complete_and_in_range(quick) -> None:
+    cfg, records, _ = quick
+    methods = {r["method"] for r in records}
+    assert methods == {"random", "baseline", "ee", "rnd", "oracle"}
+    # 5 methods x 1 size x 3 targets x 2 tolerances
+    assert len(records) == 5 * 1 * 3 * 2
+    for rec in records:
+        validate_record(rec)
+        assert rec["attempts"] == cfg.attempts
+        assert 0.0 <= rec["rate"] <= 1.0
+        assert rec["ci_low"] <= rec["rate"] <= rec["ci_high"]
+
+
+def test_random_never_beats_the_oracle(quick) -> None:
+    _, records, _ = quick
+    for label in ("mean-std", "mean", "mean+std"):
+        for tol in (5.0, 10.0):
+            assert _rec(records, "random", label, tol)["rate"] <= \
+                _rec(records, "oracle", label, tol)["rate"]
+
+
+def test_oracle_hits_the_mean_target_at_ten_percent(quick) -> None:
+    _, records, _ = quick
+    assert _rec(records, "oracle")["rate"] >= 0.95
+
+
+def test_targets_come_from_the_training_pool(quick) -> None:
+    _, records, meta = quick
+    info = meta["foods"]["coffee"]
+    assert info["train_std_g"] > 0
+    mean_target = next(t for t in info["targets"] if t["label"] == "mean")["grams"]
+    assert mean_target == round(info["train_mean_g"])
+
+
+def test_success_is_judged_by_the_scales_not_by_predictions(quick, tmp_path, monkeypatch
+                                                            ) -> None:
+    cfg, records, _ = quick
+    real_plan = learning_api.plan
+
+    def garbage_predictions(*args, **kwargs):
+        plan = real_plan(*args, **kwargs)
+        fields = {f.name for f in dataclasses.fields(plan)}
+        changes = {k: v for k, v in (("predicted_g", 1e6), ("uncertainty", -1.0))
+                   if k in fields}
+        return dataclasses.replace(plan, **changes)
+
+    monkeypatch.setattr(learning_api, "plan", garbage_predictions)
+    # the same collection and bundles (copied work directory), the cells recomputed
+    import shutil
+
+    shutil.copytree(cfg.workdir, tmp_path / "w", dirs_exist_ok=True)
+    shutil.rmtree(tmp_path / "w" / "coffee" / "seed0" / "cells")
+    again = dataclasses.replace(cfg, workdir=tmp_path / "w",
+                                methods=["baseline", "oracle"])
+    records2, _ = Evaluation(again).run()
+    for method in ("baseline", "oracle"):
+        for label in ("mean-std", "mean", "mean+std"):
+            a, b = _rec(records, method, label), _rec(records2, method, label)
+            assert b["successes"] == a["successes"]
+            assert a["mean_measured_g"] == pytest.approx(b["mean_measured_g"])
+    # and the attempts really carried the garbage
+    cells = list((tmp_path / "w" / "coffee" / "seed0" / "cells" / "baseline").rglob("*.json"))
+    assert cells
+    import json
+
+    attempt = json.loads(cells[0].read_text())["attempts"][0]
+    assert attempt["predicted_g"] == 1e6 or math.isnan(attempt["predicted_g"])
+
+
+def test_a_finished_run_resumes_without_recomputing(quick, monkeypatch) -> None:
+    cfg, records, _ = quick
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("a finished cell was recomputed")
+
+    monkeypatch.setattr(harness, "run_attempts", must_not_run)
+    monkeypatch.setattr(harness, "make_sim", must_not_run)
+    monkeypatch.setattr(learning_api, "train_models", must_not_run, raising=False)
+    records2, _ = Evaluation(cfg, sim_factory=must_not_run).run()
+    assert [r["successes"] for r in records2] == [r["successes"] for r in records]

@@ -1,0 +1,116 @@
+"""The dense whole-image pass equals the per-patch crop computation at every candidate."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from cellctl.planner.candidates import paper_grid, strided
+from cellctl.training.synthetic import synthetic_frame
+from cellctl.vision.inputs import InputNorm, fill_remaining_holes
+from models.estimator import ModelSet
+from models.fcn import FCNet, NetConfig, random_codes
+
+torch.set_num_threads(1)
+
+
+def _models(seed: int = 3) -> ModelSet:
+    norm = InputNorm(rgb_mean=[0.4, 0.3, 0.2], rgb_std=[0.2, 0.15, 0.1], height_mean=1.5,
+                     height_std=9.0)
+    ms = ModelSet(NetConfig(), norm, replace(norm, clip=5.0), 22.0, 5.0, seed=seed)
+    # make every head non-trivial: random biases so no ReLU region is dead everywhere
+    with torch.no_grad():
+        for net in (ms.mass, ms.ee, ms.ee_oof, ms.rnd_predictor):
+            for p in net.parameters():
+                p.add_(0.05 * torch.randn_like(p))
+    return ms.eval()
+
+
+@pytest.fixture(scope="module")
+def scene():
+    frame = synthetic_frame(seed=5)
+    rgb = frame.rgb[20:500, 10:720]
+    height = fill_remaining_holes(frame.camera_z_mm - frame.depth_mm[20:500, 10:720])
+    corners = np.array([[50, 50], [653, 50], [653, 427], [50, 427]], float)
+    return rgb, height, corners
+
+
+def _assert_equal(a, b, tol=1e-4):
+    for key in ("mass", "ee", "ee_oof", "rnd"):
+        da, db = getattr(a, key), getattr(b, key)
+        assert np.all(np.isfinite(da)) and np.std(da) > 0, key
+        np.testing.assert_allclose(da, db, atol=tol, rtol=0, err_msg=key)
+
+
+def test_dense_equals_patch_on_the_paper_grid(scene):
+    rgb, height, corners = scene
+    cands = paper_grid(corners, 35)
+    assert len(cands) == 900
+    ms = _models()
+    dense = ms.dense_scores(rgb, height, cands.u, cands.v)
+    patch = ms.patch_scores_at(rgb, height, cands.u, cands.v)
+    _assert_equal(dense, patch)
+
+
+def test_dense_equals_patch_at_several_lattice_phases_and_borders(scene):
+    rgb, height, corners = scene
+    cands = strided(corners, 35, 7)           # many phases (7 is coprime to the 10 px lattice)
+    pick = np.random.default_rng(0).choice(len(cands), 60, replace=False)
+    # plus candidates whose patches leave the image (edge-replicated on both paths)
+    u = np.concatenate([cands.u[pick], [3, 700, 40]])
+    v = np.concatenate([cands.v[pick], [4, 470, 250]])
+    ms = _models(seed=4)
+    _assert_equal(ms.dense_scores(rgb, height, u, v), ms.patch_scores_at(rgb, height, u, v))
+
+
+def test_absolute_height_level_does_not_change_any_output(scene):
+    rgb, height, corners = scene
+    cands = paper_grid(corners, 35)
+    ms = _models()
+    a = ms.dense_scores(rgb, height, cands.u, cands.v)
+    b = ms.dense_scores(rgb, height + 37.0, cands.u, cands.v)
+    _assert_equal(a, b, tol=2e-4)
+
+
+def test_flip_codes_equal_flipping_the_input():
+    torch.manual_seed(0)
+    net = FCNet(NetConfig(out_dim=3)).eval()
+    x = torch.randn(16, 4, 150, 150)
+    codes = random_codes(16, np.random.default_rng(1))
+    flipped = x.clone()
+    for i, c in enumerate(codes.tolist()):
+        if c & 1:
+            flipped[i] = flipped[i].flip(2)   # per-item dims: C, H, W -> W is 2
+        if c & 2:
+            flipped[i] = flipped[i].flip(1)
+    with torch.no_grad():
+        torch.testing.assert_close(net(x, codes), net(flipped), atol=1e-5, rtol=0)
+        shuffled = codes[torch.randperm(16)]       # unsorted codes take the copying path
+        ref = torch.stack([net(flipped_i[None])[0] for flipped_i in
+                           [_flip(x[i], int(shuffled[i])) for i in range(16)]])
+        torch.testing.assert_close(net(x, shuffled), ref, atol=1e-5, rtol=0)
+
+
+def _flip(x: torch.Tensor, code: int) -> torch.Tensor:
+    if code & 1:
+        x = x.flip(2)
+    if code & 2:
+        x = x.flip(1)
+    return x
+
+
+def test_colormap_networks_score_per_patch_only(scene):
+    rgb, height, corners = scene
+    norm = InputNorm(height_mode="colormap")
+    ms = ModelSet(NetConfig(height_mode="colormap"), norm, replace(norm, clip=5.0), 20, 4)
+    ms.eval()
+    with pytest.raises(ValueError, match="dense"):
+        ms.mass.dense(torch.zeros(1, 6, 200, 200))
+    cands = paper_grid(corners, 35)
+    u, v = cands.u[:10], cands.v[:10]
+    # dense_scores falls back to the per-patch path for such a bundle
+    np.testing.assert_allclose(ms.dense_scores(rgb, height, u, v).mass,
+                               ms.patch_scores_at(rgb, height, u, v).mass)
