@@ -90,6 +90,18 @@ class Child:
         return self.proc is not None and self.proc.poll() is None
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: get SIGTERM when the launcher dies, even by SIGKILL,
+    so a crashed launcher never leaves a cell running without supervision (Linux prctl)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def describe_exit(code: int) -> str:
     if code < 0:
         try:
@@ -116,14 +128,15 @@ class Cell:
     `Cell(sim=True, food="coffee")` runs the simulated cell: hub, simulator, every
     bridge, planner and controller. `only=` picks processes by table name
     (e.g. `{"sim", "scale"}`); `env=` overrides settings; `url=` uses an existing bus
-    instead of starting a hub.
+    instead of starting a hub; `record=True` adds the logger unit.
     """
 
     def __init__(self, sim: bool = True, food: str | None = None, url: str | None = None,
                  env: dict[str, str] | None = None, table: ProcessTable | None = None,
                  only: Iterable[str] | None = None, workdir: Path | str | None = None,
                  program: list[str] | None = None, restart: bool = True,
-                 health_timeout_s: float | None = None, quiet: bool = False) -> None:
+                 health_timeout_s: float | None = None, quiet: bool = False,
+                 record: bool = False) -> None:
         self.table = table or load_table()
         self.profile = "sim" if sim else "line"
         self.workdir = Path(workdir or Path.cwd()).resolve()
@@ -145,6 +158,9 @@ class Cell:
                 raise LaunchError(f"no process named {', '.join(sorted(unknown))} "
                                   f"in the {self.profile} profile")
             specs = [s for s in specs if s.name in wanted]
+        if record and "logger" in self.table.processes and \
+                all(s.name != "logger" for s in specs):
+            specs = [*specs, self.table.processes["logger"]]
         self.specs = specs
         self.children: dict[str, Child] = {}
         self.health: dict[str, Health] = {}
@@ -248,6 +264,15 @@ class Cell:
                 and seen.received >= child.started_at
                 and time.monotonic() - seen.received < HEALTH_STALE_S)
 
+    def is_alive(self, name: str) -> bool:
+        """Running and heard from since it (re)started, whatever its health says."""
+        child = self.children[name]
+        seen = self.health.get(name)
+        if not child.health_channel:
+            return child.running()
+        return (child.running() and seen is not None and seen.received >= child.started_at
+                and time.monotonic() - seen.received < HEALTH_STALE_S)
+
     def pid(self, name: str) -> int | None:
         return self.children[name].pid
 
@@ -347,7 +372,8 @@ class Cell:
             child.started_at = time.monotonic()
             child.proc = subprocess.Popen(argv, cwd=self.workdir, env=self._child_env(),
                                           stdin=subprocess.DEVNULL, stdout=out,
-                                          stderr=subprocess.STDOUT, start_new_session=True)
+                                          stderr=subprocess.STDOUT, start_new_session=True,
+                                          preexec_fn=_die_with_parent)
             out.close()
             child.restart_due = None
         if not self.quiet:
@@ -472,6 +498,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--only", help="comma-separated processes to start (table names)")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="override a site setting, e.g. CELLCTL_SIM_SPEEDUP=50")
+    parser.add_argument("--record", action="store_true",
+                        help="also run the logger unit (LCM logs into runs/lcmlog)")
     parser.add_argument("--workdir", type=Path, default=Path.cwd(),
                         help="where runs/ (database, logs, run file) goes")
     parser.add_argument("--table", type=Path, help=argparse.SUPPRESS)
@@ -501,7 +529,7 @@ def run(args: argparse.Namespace) -> int:
     cell = Cell(sim=args.sim, food=args.food, url=args.url, env=env,
                 table=load_table(args.table) if args.table else None,
                 only=args.only.split(",") if args.only else None, workdir=args.workdir,
-                program=args.program.split() if args.program else None)
+                program=args.program.split() if args.program else None, record=args.record)
     if not args.sim and not args.url:
         log.warning("without --sim the bridges talk to real hardware; check site settings")
     try:

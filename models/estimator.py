@@ -7,7 +7,7 @@ the maps at the candidates. Both return the same `Scores` (tested equal within 1
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -155,7 +155,12 @@ class ModelSet:
     def _dense_maps(self, rgb: np.ndarray, height: np.ndarray) -> np.ndarray:
         """4 x H' x W' raw maps (normalised mass, ee, ee_oof, rnd) over one image region."""
         x = dense_tensor(rgb, height, self.norm)
-        xr = dense_tensor(rgb, height, self.rnd_norm)
+        if replace(self.rnd_norm, clip=None) == replace(self.norm, clip=None):
+            xr = x.clone()   # same whitening: only the RND clip differs (cheaper than a redo)
+            if self.rnd_norm.clip is not None:
+                xr[:, :3].clamp_(-self.rnd_norm.clip, self.rnd_norm.clip)
+        else:
+            xr = dense_tensor(rgb, height, self.rnd_norm)
         rows, cols = dense_output_shape(x.shape[2], x.shape[3])
         feat = self.mass.features(x, dense=True)
         hc = x[:, 3:4]

@@ -123,7 +123,10 @@ class Stem(nn.Module):
         y = F.relu(self.first(x, codes))
         y = F.relu(self.conv2(y))
         if dense:
-            y = F.max_pool2d(y, 2, stride=1)
+            # 2 x 2 max at stride 1 as three element-wise maxima: same values as max_pool2d,
+            # several times faster on these small maps
+            y = torch.maximum(torch.maximum(y[:, :, :-1, :-1], y[:, :, 1:, :-1]),
+                              torch.maximum(y[:, :, :-1, 1:], y[:, :, 1:, 1:]))
             return F.relu(F.conv2d(y, self.conv3.weight, self.conv3.bias, dilation=2))
         y = F.max_pool2d(y, 2, stride=2)
         return F.relu(self.conv3(y))

@@ -97,7 +97,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     hub = Hub(args.port).start()
     print(f"export LCM_DEFAULT_URL={hub.url}", flush=True)
-    signal.signal(signal.SIGTERM, lambda *_: hub.stop())
+
+    def terminate(signum: int, _frame: object) -> None:
+        # Leave wait() by exception: stopping the child inside the handler would re-enter
+        # Popen.wait() and deadlock on its lock.
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, terminate)
     try:
         assert hub.proc is not None
         return hub.proc.wait()

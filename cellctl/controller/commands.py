@@ -60,6 +60,9 @@ class CommandHandler:
         if state != "IDLE":
             self._reject(channel, f"START refused: the cell is in {state}, not IDLE")
             return
+        if self.cell.estop_reason:
+            self._reject(channel, "START refused: an e-stop is being handled")
+            return
         if msg.mode not in MODES:
             self._reject(channel, f"START refused: unknown mode {msg.mode!r} "
                                   f"(collect or serve)")

@@ -18,6 +18,15 @@ DEFAULT_CONTROLLER = CONFIG_DIR / "controller.toml"
 DEFAULT_CELL = CONFIG_DIR / "cell.toml"
 
 
+COMPRESSIONS = ("none", "png", "jpeg", "zlib")
+DEPTH_COMPRESSIONS = ("none", "png", "zlib")     # JPEG would corrupt the heights
+
+
+def compression_code(name: str) -> int:
+    """rgbd_frame_t.COMPRESSION_* for a configured name."""
+    return {"none": 0, "png": 1, "jpeg": 2, "zlib": 3}[name]
+
+
 class ConfigError(ValueError):
     """A configuration file that does not hold what it must; the message names the field."""
 
@@ -246,6 +255,7 @@ class ControllerConfig:
     min_markers: int = 3
     switch_below_g: float = 200.0
     stable_readings: int = 2
+    settle_min_s: float = 0.5
     spill_threshold_g: float = 3.0
     gripper_close_current_ma: float = 120.0
     min_grasp_z_mm: float = 3.0
@@ -258,6 +268,10 @@ class ControllerConfig:
     planner_error: str = "fault"
     tick_hz: float = 50.0
     state_hz: float = 5.0
+    camera_rgb_compression: str = "none"
+    camera_depth_compression: str = "none"
+    plan_rgb_compression: str = "none"
+    plan_depth_compression: str = "none"
     window_s: float = 30.0
     key_env: str = "CELLCTL_COMMAND_KEY"
 
@@ -265,7 +279,7 @@ class ControllerConfig:
 def parse_controller(data: dict[str, Any], source: str = "controller.toml") -> ControllerConfig:
     root = _Fields(data, source)
     known = {"food", "timeouts", "retries", "fill", "trays", "weigh", "motion", "orders",
-             "rates", "security"}
+             "rates", "frames", "security"}
     for key in data:
         if key not in known:
             raise ConfigError(f"{source}: unknown field {key!r} "
@@ -273,6 +287,7 @@ def parse_controller(data: dict[str, Any], source: str = "controller.toml") -> C
     t, r, f = root.table("timeouts"), root.table("retries"), root.table("fill")
     trays, weigh, motion = root.table("trays"), root.table("weigh"), root.table("motion")
     orders, rates, sec = root.table("orders"), root.table("rates"), root.table("security")
+    frames = root.table("frames")
     d = ControllerConfig()
     dt, dr, dw = Timeouts(), Retries(), Workspace()
     timeouts = Timeouts(**{name: t.number(name, getattr(dt, name), positive=True)
@@ -293,6 +308,7 @@ def parse_controller(data: dict[str, Any], source: str = "controller.toml") -> C
         min_markers=trays.integer("min_markers", d.min_markers, low=1, high=4),
         switch_below_g=trays.number("switch_below_g", d.switch_below_g, low=0.0),
         stable_readings=weigh.integer("stable_readings", d.stable_readings, low=1, high=100),
+        settle_min_s=weigh.number("settle_min_s", d.settle_min_s, low=0.0, high=60.0),
         spill_threshold_g=weigh.number("spill_threshold_g", d.spill_threshold_g, low=0.0),
         gripper_close_current_ma=motion.number("gripper_close_current_ma",
                                                d.gripper_close_current_ma, positive=True),
@@ -308,6 +324,14 @@ def parse_controller(data: dict[str, Any], source: str = "controller.toml") -> C
                                   choices=("fault", "abort_order")),
         tick_hz=rates.number("tick_hz", d.tick_hz, positive=True, high=1000.0),
         state_hz=rates.number("state_hz", d.state_hz, positive=True, high=100.0),
+        camera_rgb_compression=frames.text("camera_rgb", d.camera_rgb_compression,
+                                           choices=COMPRESSIONS),
+        camera_depth_compression=frames.text("camera_depth", d.camera_depth_compression,
+                                             choices=DEPTH_COMPRESSIONS),
+        plan_rgb_compression=frames.text("plan_rgb", d.plan_rgb_compression,
+                                         choices=COMPRESSIONS),
+        plan_depth_compression=frames.text("plan_depth", d.plan_depth_compression,
+                                           choices=DEPTH_COMPRESSIONS),
         window_s=sec.number("window_s", d.window_s, positive=True),
         key_env=sec.text("key_env", d.key_env),
     )

@@ -243,15 +243,16 @@ class Camera:
         except FrameError as exc:
             self.bus.reject(channel, f"frame {msg.frame_id} is malformed: {exc}")
 
-    def request(self, what: str, timeout_s: float, retries: int) -> tuple[Request, list[int]]:
+    def request(self, what: str, timeout_s: float, retries: int, rgb_compression: int = 0,
+                depth_compression: int = 0) -> tuple[Request, list[int]]:
         ids: list[int] = []
 
         def send() -> None:
             msg = camera_trigger_t()
             msg.utime = self.clock.utime()
             msg.request_id = self.seq()
-            msg.rgb_compression = rgbd_frame_t.COMPRESSION_NONE
-            msg.depth_compression = rgbd_frame_t.COMPRESSION_NONE
+            msg.rgb_compression = rgb_compression
+            msg.depth_compression = depth_compression
             self.frames.clear()
             self._wanted = {msg.request_id}
             ids.append(msg.request_id)
@@ -342,9 +343,10 @@ class Scales:
         else:
             self.stable_run[tray] = 0
 
-    def mark(self) -> None:
-        """Count only readings that arrive from now on."""
-        self.mark_at = self.clock.monotonic()
+    def mark(self, delay_s: float = 0.0) -> None:
+        """Count only readings that arrive from delay_s after now (food still falling or
+        a reading already in flight must not count as the settled mass)."""
+        self.mark_at = self.clock.monotonic() + delay_s
         self.stable_run = {"a": 0, "b": 0}
 
     def fault(self) -> str:

@@ -41,7 +41,7 @@ Listener = Callable[[str, str, str, str], None]   # (previous, state, trigger, r
 
 
 def build_machine(model: object, **kwargs: object) -> Machine:
-    """The machine of the table; the diagram builds its GraphMachine from the same call."""
+    """The machine of the table (the diagram draws a GraphMachine of the same table)."""
     return Machine(model=model, states=[State(name) for name in STATES],
                    transitions=transition_dicts(), initial="IDLE", auto_transitions=False,
                    send_event=True, **kwargs)
@@ -66,6 +66,7 @@ class ControlFSM:
         self.reason = "controller started: waiting in IDLE for a START command"
         self.entered_at = cell.clock.monotonic()
         self.transitions = 0
+        self._pending_fault = ""   # set when an on_enter / on_exit raised
 
     # transitions calls these with the EventData of the transition
     def _on_enter(self, event) -> None:
@@ -82,8 +83,6 @@ class ControlFSM:
             log.exception("internal error %s", what)
             self._pending_fault = f"internal error {what}: {exc}"
             return None
-
-    _pending_fault = ""
 
     def can(self, trigger: str) -> bool:
         return trigger in self.machine.get_triggers(self.state)

@@ -30,7 +30,7 @@ TRANSITIONS: list[tuple[str, str | list[str], str]] = [
     ("weighed", "WEIGH", "HOME"),
     ("fault", [*RUNNING, "PAUSED"], "FAULT"),
     ("estop", [s for s in STATES if s != "ESTOP"], "ESTOP"),
-    ("reset", ["FAULT", "ESTOP"], "HOME"),
+    ("reset", ["FAULT", "ESTOP"], "IDLE"),
 ]
 
 

@@ -8,6 +8,8 @@ here (0 = a, 1 = b, as `SimCell.trays`); the controller names them "a" and "b".
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from cellctl.controller import decisions
@@ -81,6 +83,35 @@ def grasp_height(frame: Frame, x_mm: float, y_mm: float, geometry: CellGeometry,
     surface = decisions.grasp_height(frame, x_mm, y_mm)
     return float(decisions.insertion_z(surface, geometry.grasp_depth_mm,
                                        settings.min_grasp_z_mm))
+
+
+def grasp_heights(frame: Frame, xs: np.ndarray, ys: np.ndarray, geometry: CellGeometry,
+                  settings: ControllerConfig, radius_px: int = 2) -> np.ndarray:
+    """`grasp_height` for many points at once (the oracle scores 900 per plan).
+
+    The same arithmetic as `decisions.grasp_height` + `insertion_z`: the median of the
+    valid depth in the (2r+1)^2 window around the rounded pixel, clipped at the image
+    border; vectorised by hand because calling the scalar function 900 times per plan
+    costs more than the plan. `tests/evaluation/test_controller_api` pins the two equal.
+    """
+    u, v = frame.mm_to_px(np.asarray(xs, float), np.asarray(ys, float))
+    cu = np.round(np.asarray(u, float)).astype(np.int64)
+    cv = np.round(np.asarray(v, float)).astype(np.int64)
+    h, w = frame.shape
+    if np.any((cu < 0) | (cu >= w) | (cv < 0) | (cv >= h)):
+        raise ValueError("a point lies outside the camera image")
+    offs = np.arange(-radius_px, radius_px + 1)
+    rows = cv[:, None, None] + offs[None, :, None]
+    cols = cu[:, None, None] + offs[None, None, :]
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    vals = np.asarray(frame.depth_mm[np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)],
+                      np.float32)
+    vals = np.where(inside, vals, np.float32(np.nan)).reshape(len(cu), -1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # all-NaN window: NaN, as no depth
+        med = np.nanmedian(vals, axis=1)                   # float32, as the scalar function
+    surface = (frame.camera_z_mm - med).astype(np.float64)
+    return np.maximum(surface - geometry.grasp_depth_mm, settings.min_grasp_z_mm)
 
 
 def grasped_mass(pick_delta_g: float, place_delta_g: float,

@@ -54,6 +54,7 @@ class EvalConfig:
     workdir: Path = Path("eval_runs")
     train_options: dict[str, Any] = field(default_factory=dict)
     progress: bool = True
+    attempts_by_method: dict[str, int] = field(default_factory=dict)   # overrides `attempts`
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.methods if m not in ALL_METHODS]
@@ -69,6 +70,9 @@ class EvalConfig:
         if self.targets not in ("data", "paper"):
             raise ValueError(f"targets must be 'data' or 'paper', got {self.targets!r}")
         self.workdir = Path(self.workdir)
+
+    def attempts_for(self, method: str) -> int:
+        return int(self.attempts_by_method.get(method, self.attempts))
 
     @property
     def seed_list(self) -> list[int]:
@@ -179,7 +183,7 @@ def _choose_with_planner(planner, rule: str, target_g: float, cell: FastCell):
     from cellctl.evaluation import learning_api
 
     def choose(frame, region, tray, rng):
-        plan = learning_api.plan(planner, frame, region, target_g, rule, cell.sim, tray, rng,
+        plan = learning_api.plan(planner, frame, region, target_g, rule, cell, tray, rng,
                                  cell.settings.window_g)
         return plan.x_mm, plan.y_mm, plan
     return choose
@@ -233,7 +237,8 @@ class Evaluation:
                           target: Target, bundle_version: str) -> str:
         c = self.cfg
         return fingerprint({"v": HARNESS_VERSION, "food": food, "seed": seed, "method": method,
-                            "size": size, "target": asdict(target), "attempts": c.attempts,
+                            "size": size, "target": asdict(target),
+                            "attempts": c.attempts_for(method),
                             "collect_n": c.collect_n, "bundle": bundle_version})
 
     def _cell(self, food: str, seed: int, method: str, size: int, t_index: int, target: Target,
@@ -245,7 +250,8 @@ class Evaluation:
             return CellResult.from_json(cached)
         t0 = time.perf_counter()
         plant = restore_plant(self.layout, food, seed)
-        attempts = run_attempts(plant, method, target.grams, self.cfg.attempts, planner)
+        attempts = run_attempts(plant, method, target.grams, self.cfg.attempts_for(method),
+                                planner)
         result = CellResult(food, seed, size, method, target.label, t_index, target.grams,
                             attempts, time.perf_counter() - t0, fp)
         atomic_write_json(path, result.to_json())
@@ -277,6 +283,7 @@ class Evaluation:
                                             "none"))
                     bar.update()
             for size in cfg.sizes if learned else []:
+                bar.set_postfix_str(f"seed {seed}: training on {size} samples")
                 t_train = time.perf_counter()
                 bundle = learning_api.ensure_bundle(
                     self.layout.samples_db(food, seed), food, size,

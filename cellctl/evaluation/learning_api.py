@@ -75,15 +75,43 @@ def oracle_planner(edge_margin_mm: float):
     return Planner(None, edge_margin_mm=edge_margin_mm)
 
 
-def plan(planner, frame, region, target_g: float, rule: str, sim, tray: int,
+def oracle_at_insertion(sim, frame, tray: int, xs: np.ndarray, ys: np.ndarray, geometry,
+                        settings) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's noise-free expected mass and noise for the grasp the cell would really
+    make at each candidate: the tip at the controller's insertion height (the camera's
+    surface minus grasp_depth, never below min_grasp_z_mm), not at "true surface - 20 mm".
+
+    The difference matters on shallow food: there the controller's floor clamp makes the
+    grasp shallower than the plant's `expected_mass(depth_mm=20)` assumes, and an oracle
+    that ignores it chose points that systematically came out light.
+    """
+    from cellctl.evaluation import controller_api
+    from cellctl.sim import grasp as grasp_model
+
+    xs = np.asarray(xs, float)
+    ys = np.asarray(ys, float)
+    tips = controller_api.grasp_heights(frame, xs, ys, geometry, settings)
+    t = sim.trays[int(tray)]
+    lx, ly = t.to_local(xs, ys)
+    lx = np.clip(lx, 0.0, t.length_mm)
+    ly = np.clip(ly, 0.0, t.width_mm)
+    ok = np.isfinite(tips)
+    f = grasp_model.features(t, sim.food, lx, ly, np.where(ok, tips, 0.0))
+    # no depth at a point: the cell could not grasp there (PICK faults); never the choice
+    expected = np.where(ok, np.asarray(f.expected_g, float), -1e9)
+    noise = np.where(ok, np.asarray(f.noise_std_g, float), np.inf)
+    return expected, noise
+
+
+def plan(planner, frame, region, target_g: float, rule: str, cell, tray: int,
          rng: np.random.Generator, window_g: float):
     """One planned grasp point (the paper's 45 x 20 grid, >= 900 candidates); the oracle
-    rules score candidates with the plant's noise-free expectation for the pick tray."""
-    depth = float(sim.geometry.grasp_depth_mm)
+    rules score candidates with the plant's expectation of the grasp the cell would make."""
 
     def oracle(pick_tray: int, xs: np.ndarray, ys: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
-        return sim.expected_mass(pick_tray, np.asarray(xs, float), np.asarray(ys, float), depth)
+        return oracle_at_insertion(cell.sim, frame, pick_tray, xs, ys, cell.geometry,
+                                   cell.settings)
 
     return planner.plan(frame, region, target_g, rule, window_g=window_g, pick_tray=tray,
                         oracle=oracle, rng=rng)

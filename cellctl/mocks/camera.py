@@ -7,6 +7,7 @@ import numpy as np
 
 from cellctl.bus import channels as ch
 from cellctl.mocks.base import MockDevice
+from cellctl.mocks.script import Rule
 from cellctl.msgs import camera_trigger_t
 from cellctl.vision.aruco import draw_markers
 from cellctl.vision.frames import Frame, encode_frame
@@ -25,7 +26,8 @@ class MockCamera(MockDevice):
         super().__init__(bus, clock, world)
         g = world.geometry
         h, w = g.height_px, g.width_px
-        self.pending: list[tuple[float, int]] = []
+        self.pending: list[tuple[float, int, int, int]] = []   # due, id, compressions
+        self._rules: dict[int, Rule | None] = {}
         self.frames_sent = 0
         self._template = Frame(np.full((h, w, 3), BACKGROUND_RGB, np.uint8),
                                np.zeros((h, w), np.float32), g.mm_per_px, g.origin_x_mm,
@@ -49,8 +51,10 @@ class MockCamera(MockDevice):
         rule = self.world.op_fault(self.name, "trigger", count)
         if rule is not None and rule.fault == "silent":
             return
-        self.pending.append((self.clock.monotonic() + self.latency_s, msg.request_id))
-        self._rules = getattr(self, "_rules", {})
+        depth_c = msg.depth_compression if msg.depth_compression in (0, 1, 3) else 0
+        rgb_c = msg.rgb_compression if msg.rgb_compression in (0, 1, 2, 3) else 0
+        self.pending.append((self.clock.monotonic() + self.latency_s, msg.request_id, rgb_c,
+                             depth_c))
         self._rules[msg.request_id] = rule
 
     def render(self, hide_markers: bool = False) -> Frame:
@@ -69,7 +73,7 @@ class MockCamera(MockDevice):
     def step(self, now: float) -> None:
         due = [p for p in self.pending if p[0] <= now]
         self.pending = [p for p in self.pending if p[0] > now]
-        for _, request_id in due:
+        for _, request_id, rgb_c, depth_c in due:
             rule = self._rules.pop(request_id, None)
             fault = rule.fault if rule else ""
             if fault == "garbage":
@@ -84,5 +88,5 @@ class MockCamera(MockDevice):
                 frame.depth_mm[holes] = np.nan
             frame.frame_id = request_id
             frame.utime = self.clock.utime()
-            self.bus.publish(ch.CAMERA_FRAME, encode_frame(frame))
+            self.bus.publish(ch.CAMERA_FRAME, encode_frame(frame, rgb_c, depth_c))
             self.frames_sent += 1

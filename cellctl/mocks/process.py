@@ -25,6 +25,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tray-a-g", type=float, default=None, help="food in tray a at start")
     parser.add_argument("--tray-b-g", type=float, default=None, help="food in tray b at start")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--only", default="",
+                        help="comma-separated mocks to run (scale_a, scale_b, gripper, gantry, "
+                             "camera, planner); default: all")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,10 +45,14 @@ def run(args: argparse.Namespace) -> int:
     world.setdefault("seed", args.seed)
     bus = Bus(args.url)
     clock = Clock()
+    only = [name.strip() for name in args.only.split(",") if name.strip()] or None
     try:
-        cell = MockCell(bus, clock, geometry, rules, **world)
+        cell = MockCell(bus, clock, geometry, rules, only=only, **world)
     except TypeError as exc:
         log.error("script [world] table: %s", exc)
+        return 2
+    except ValueError as exc:
+        log.error("--only: %s", exc)
         return 2
     heartbeat = Heartbeat(bus, "mock", "all mock devices")
     heartbeat.set(device_health_t.OK, f"{len(rules)} fault rule(s)")
@@ -57,9 +64,9 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    log.info("mock devices on %s with %d fault rule(s); tray a %.0f g, tray b %.0f g",
-             bus.url or "the LCM default URL", len(rules), cell.world.mass["a"],
-             cell.world.mass["b"])
+    log.info("mock %s on %s with %d fault rule(s); tray a %.0f g, tray b %.0f g",
+             ", ".join(d.name for d in cell.devices), bus.url or "the LCM default URL",
+             len(rules), cell.world.mass["a"], cell.world.mass["b"])
     while running:
         bus.drain(0.005)
         cell.tick()

@@ -105,12 +105,17 @@ class Rig:
         msg.command = command
         msg.mode = mode
         msg.cycles = cycles
-        for name, value in overrides.items():
-            setattr(msg, name, value)
-        msg.signature = sign(msg, self.key) if self.key and "signature" not in overrides else \
-            overrides.get("signature", "")
+        self._finish(msg, overrides)
         self.bus.publish(ch.CELL_COMMAND, msg)
         return msg
+
+    def _finish(self, msg: cell_command_t | order_t, overrides: dict[str, object]) -> None:
+        """Apply field overrides, then sign with the rig's key unless a signature is given."""
+        msg.signature = ""
+        for name, value in overrides.items():
+            setattr(msg, name, value)
+        if self.key and "signature" not in overrides:
+            msg.signature = sign(msg, self.key)
 
     def start(self, mode: str = "collect", cycles: int = 1) -> None:
         self.command(cell_command_t.START, mode, cycles)
@@ -128,10 +133,7 @@ class Rig:
         msg.count = count
         msg.tolerance_pct = tolerance_pct
         msg.rule = rule
-        for name, value in overrides.items():
-            setattr(msg, name, value)
-        msg.signature = sign(msg, self.key) if self.key and "signature" not in overrides else \
-            overrides.get("signature", "")
+        self._finish(msg, overrides)
         self.bus.publish(ch.ORDER, msg)
         return msg
 

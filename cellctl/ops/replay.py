@@ -4,7 +4,10 @@ Reads the log with the Python `lcm.EventLog` rather than running lcm-logplayer, 
 channel filter, a speed factor, a progress bar and the safety check below sit in one
 place. The safety check: the target URL must differ from the live cell's
 ($LCM_DEFAULT_URL) unless --onto-live-bus is given on purpose (the replay-protection
-test does exactly that, to show that the controller ignores replayed commands).
+test does exactly that, to show that the controller ignores replayed commands and
+orders). Onto the live bus, device command channels (gantry, gripper, scales, camera,
+SIM_FAULT) are left out unless --include-device-commands: the bridges obey any
+well-formed command, so replaying them would move the hardware.
 """
 
 from __future__ import annotations
@@ -25,8 +28,14 @@ from cellctl.ops.logfile import LogError, events, log_paths
 log = logging.getLogger("replay")
 
 
+# Channels a device obeys without asking who sent it: never replayed onto a live bus
+# unless asked for by name (--include-device-commands).
+DEVICE_COMMANDS = re.compile(r"GANTRY_COMMAND|GRIPPER_COMMAND|SCALE_._COMMAND|CAMERA_TRIGGER"
+                             r"|SIM_FAULT|PLANNER_RELOAD")
+
+
 def replay(paths: list[Path], url: str, speed: float = 1.0, channel: str = ".*",
-           progress: bool = False) -> int:
+           progress: bool = False, skip: re.Pattern[str] | None = None) -> int:
     """Publish every matching event to url, spaced like the original (speed > 0) or as
     fast as possible (speed 0). Returns the number of events published."""
     pattern = re.compile(channel)
@@ -41,7 +50,7 @@ def replay(paths: list[Path], url: str, speed: float = 1.0, channel: str = ".*",
     try:
         for utime, ch, data in events(paths):
             bar.update(len(data) + len(ch) + 24)
-            if not pattern.fullmatch(ch):
+            if not pattern.fullmatch(ch) or (skip is not None and skip.fullmatch(ch)):
                 continue
             if first_utime is None:
                 first_utime = utime
@@ -64,7 +73,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="1 = as recorded, 2 = twice as fast, 0 = as fast as possible")
     parser.add_argument("--channel", default=".*", help="regex of channels to replay")
     parser.add_argument("--onto-live-bus", action="store_true",
-                        help="allow --url to be the live cell's $LCM_DEFAULT_URL")
+                        help="allow --url to be the live cell's $LCM_DEFAULT_URL (device "
+                        "commands are then left out)")
+    parser.add_argument("--include-device-commands", action="store_true",
+                        help="with --onto-live-bus: replay gantry/gripper/scale/camera "
+                        "commands too (the devices would obey them)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,7 +90,12 @@ def run(args: argparse.Namespace) -> int:
         print("replay: --speed must be >= 0", file=sys.stderr)
         return 2
     try:
-        count = replay(args.log, args.url, args.speed, args.channel, progress=True)
+        onto_live = args.onto_live_bus and args.url == live
+        skip = DEVICE_COMMANDS if onto_live and not args.include_device_commands else None
+        if skip is not None:
+            log.warning("replaying onto the live bus: device commands are left out")
+        count = replay(args.log, args.url, args.speed, args.channel, progress=True,
+                       skip=skip)
     except LogError as exc:
         print(f"replay: {exc}", file=sys.stderr)
         return 1

@@ -25,6 +25,7 @@ import argparse
 import json
 import logging
 import random
+import signal
 import sqlite3
 import sys
 import tempfile
@@ -132,6 +133,10 @@ def check_store(db: Path, announced: set[int]) -> tuple[int, int, int, str]:
     return len(ids), len(announced - ids), int(dup), integrity
 
 
+class SoakAborted(RuntimeError):
+    """The cell stopped making progress and resets did not bring it back."""
+
+
 class Soak:
     """Drives a running simulated cell through cycles and faults over its bus."""
 
@@ -154,6 +159,9 @@ class Soak:
         self.bus.subscribe(channels.CELL_STATE, cell_state_t, self._on_state)
         self.bus.subscribe(channels.GRASP_RESULT, grasp_result_t, self._on_grasp)
         self._new_grasp = False
+        self.failed_recoveries = 0
+        self.max_failed_recoveries = 4
+        self.aborted = ""
 
     # -- bus -------------------------------------------------------------------------
 
@@ -168,6 +176,7 @@ class Soak:
         self.result.grasps = len(self.announced)
         self.result.cycles += 1
         self._new_grasp = True
+        self.failed_recoveries = 0
 
     def command(self, command: int, mode: str = "", cycles: int = 0) -> None:
         from cellctl.controller.auth import key_from_env, sign
@@ -209,13 +218,27 @@ class Soak:
         self.result.by_fault[fault.name] += 1
         self._open_faults.append(fault)
 
+    def wait_processes(self, timeout_s: float = 60.0) -> None:
+        """Every process running and heartbeating again, then a few seconds for the
+        devices to report healthy. A device may well stay in FAULT (a latched overload)
+        until the controller's RESET clears it: that is what the RESET is for."""
+        names = list(self.cell.children)
+        if not self.bus.spin_until(lambda: all(self.cell.is_alive(n) for n in names),
+                                   timeout_s):
+            dead = [n for n in names if not self.cell.is_alive(n)]
+            log.warning("still not heard from %s after %.0f s", ", ".join(dead), timeout_s)
+        devices = [n for n in names if n != "controller"]
+        self.bus.spin_until(lambda: all(self.cell.is_healthy(n) for n in devices), 5.0)
+
     def recover(self) -> None:
         """Bring the cell from FAULT (or an unexpected IDLE) back to a running collect."""
+        self.failed_recoveries += 1
+        if self.failed_recoveries > self.max_failed_recoveries:
+            raise SoakAborted(f"no grasp after {self.max_failed_recoveries} recoveries in a "
+                              f"row; last state {self.state.state if self.state else '?'}: "
+                              f"{self.state.reason if self.state else ''}")
         for attempt in range(1, 6):
-            try:
-                self.cell.wait_healthy(timeout_s=60)
-            except LaunchError as exc:
-                log.warning("waiting for the processes: %s", exc)
+            self.wait_processes()
             if self.state is not None and self.state.state in ("FAULT", "ESTOP"):
                 log.info("controller in %s (%s): RESET", self.state.state, self.state.reason)
                 self.command(cell_command_t.RESET)
@@ -231,8 +254,9 @@ class Soak:
                                     "clearing the fault at the device", fault.name, attempt)
                         self.sim_fault(fault.device, "clear", 0.0)
             self.bus.drain(1.0)
-        raise RuntimeError(f"the cell did not recover (state {self.state.state if self.state else '?'}"
-                           f": {self.state.reason if self.state else ''})")
+        raise SoakAborted(f"the cell did not recover (state "
+                          f"{self.state.state if self.state else '?'}: "
+                          f"{self.state.reason if self.state else ''})")
 
     # -- main loop -------------------------------------------------------------------
 
@@ -319,11 +343,18 @@ def run(args: argparse.Namespace) -> int:
     kinds = SIM_FAULTS if args.no_kill else ALL_FAULTS
     log.info("soak: %d cycles, fault chance %.3f per cycle, in %s", args.cycles, args.faults,
              workdir)
+    def on_sigterm(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt  # unwinds through Cell.__exit__, which stops every process
+
+    signal.signal(signal.SIGTERM, on_sigterm)
     with Cell(sim=True, food=args.food, env=env, only=SOAK_PROCESSES, workdir=workdir,
               health_timeout_s=60) as cell:
         soak = Soak(cell, args.cycles, args.faults, seed=args.seed, faults=kinds)
         try:
             soak.run()
+        except SoakAborted as exc:
+            log.error("soak aborted: %s", exc)
+            soak.aborted = str(exc)
         finally:
             result = soak.finish(db)
     for line in result.lines():
@@ -332,6 +363,8 @@ def run(args: argparse.Namespace) -> int:
         print("faults: " + ", ".join(f"{n} x{k}" for n, k in sorted(result.by_fault.items())))
     if args.json:
         args.json.write_text(json.dumps(result.as_json(), indent=2) + "\n")
-    ok = result.lost == 0 and result.duplicates == 0 and result.integrity == "ok" \
-        and result.samples_stored >= result.grasps
+    if soak.aborted:
+        print(f"ABORTED: {soak.aborted}")
+    ok = (not soak.aborted and result.lost == 0 and result.duplicates == 0
+          and result.integrity == "ok" and result.samples_stored >= result.grasps)
     return 0 if ok else 1

@@ -49,8 +49,9 @@ def shrink(corners: np.ndarray, margin_px: float) -> np.ndarray:
 
 def snap(values: np.ndarray) -> np.ndarray:
     """Nearest lattice pixel coordinate (≡ 5 mod 10)."""
-    return (np.round((np.asarray(values) - PHASE) / LATTICE_PX) * LATTICE_PX + PHASE).astype(
-        np.int64)
+    # round to 1e-6 first so float noise of the bilinear map cannot split a column on a tie
+    steps = np.floor(np.round((np.asarray(values) - PHASE) / LATTICE_PX, 6) + 0.5)
+    return (steps * LATTICE_PX + PHASE).astype(np.int64)
 
 
 def inside(quad: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:

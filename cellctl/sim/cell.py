@@ -28,7 +28,6 @@ log = logging.getLogger(__name__)
 
 SCALE_CAPACITY_G = 12000.0  # A&D EW-12Ki
 TRAY_TARE_G = 1400.0  # empty tray on the pan, tared off at installation
-PLACE_SIGMA_MM = 16.0  # spread of a released load landing from the place height
 
 
 class SimInputError(ValueError):
@@ -171,7 +170,7 @@ class SimCell:
         # the load lands a little off the release point (falls from the place height)
         lx = float(np.clip(lx + (u_dx - 0.5) * 6.0, 0.0, t.length_mm))
         ly = float(np.clip(ly + (u_dy - 0.5) * 6.0, 0.0, t.width_mm))
-        placed = t.deposit(lx, ly, held - lost, PLACE_SIGMA_MM)
+        placed = t.deposit(lx, ly, held - lost)
         self.spilled_g += lost + (held - lost - placed)
         self._touch_scale(index, sim_time_s)
         return placed

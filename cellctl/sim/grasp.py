@@ -1,9 +1,9 @@
 """The grasp model: what a two-finger parallel gripper closing with its tip at z captures.
 
 Geometry (fixed orientation): the fingers close along x. Open, they span `SPAN_MM` (70 mm,
-twice the cell's 35 mm edge margin) and are `WIDTH_MM` (56 mm) wide along y; the
-footprint is that 70 x 56 mm rectangle centred on the grasp point. Curved fingers hold
-material up to `HOLD_MM` above the tip, and the closed gripper holds at most `CAP_CM3`.
+twice the cell's 35 mm edge margin) and are `WIDTH_MM` (64 mm) wide along y; the
+footprint is that 70 x 64 mm rectangle centred on the grasp point. Curved fingers hold
+material up to `HOLD_MM` above the tip, and the closed gripper holds at most `CAP_CM3` (140 cm3).
 
 For tip height z_t = max(z, FLOOR_MM) and the food surface h(x, y) in the footprint F:
 
@@ -40,11 +40,11 @@ from cellctl.sim.food import Food
 from cellctl.sim.tray import Tray
 
 SPAN_MM = 70.0  # opening along x
-WIDTH_MM = 56.0  # finger width along y
+WIDTH_MM = 64.0  # finger width along y
 HOLD_MM = 45.0  # material above this height over the tip slides off the closed fingers
-CAP_CM3 = 95.0  # volume the closed fingers hold
+CAP_CM3 = 140.0 # volume the closed fingers hold
 FLOOR_MM = 1.0  # the fingertips stop this far above the tray floor
-RIM_MM = 6.0  # roughness that counts as a full "rim"
+RIM_MM = 12.0 # roughness that counts as a full "rim"
 WALL_MM = 12.0  # decay length of the wall effect
 SAMPLE_MM = 2.0  # spacing of the footprint sample points
 NX = int(round(SPAN_MM / SAMPLE_MM))
@@ -190,6 +190,5 @@ def execute(tray: Tray, food: Food, lx: float, ly: float, tip_z: float,
     keep = mass / avail_g
     block -= column * keep
     spilled = avail_g - mass
-    win = tray.window_around(lx, ly, SPAN_MM)
-    tray.relax(win)
+    tray.collapse(r0, r0 + w.shape[0], c0, c0 + w.shape[1])
     return Capture(mass, float(f.expected_g[0]), float(f.noise_std_g[0]), spilled, broke)

@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from cellctl.sim.avalanche import relax
+from cellctl.sim.avalanche import collapse, deposit_cone, lower_envelope
 
 CELL_MM = 2.0
+COLLAPSE_MARGIN_CELLS = 28  # ~56 mm around a grasp: how far a collapse may reach
 
 
 class Tray:
@@ -96,51 +97,47 @@ class Tray:
     def mass_g(self) -> float:
         return self.volume_mm3() * self.density_g_mm3
 
-    def relax(self, window: tuple[int, int, int, int] | None = None) -> int:
-        cell = 0.5 * (self.cell_x_mm + self.cell_y_mm)
-        return relax(self.h, self.tan_repose, cell, window)
+    def collapse(self, r0: int, r1: int, c0: int, c1: int) -> bool:
+        """Let unstable material slide down after a disturbance of cells [r0:r1, c0:c1];
+        volume is conserved. Works on a fixed-size window around the disturbance (the
+        rest of the tray was stable) and falls back to the whole tray if the flow reaches
+        the window's edge. Returns True when the window sufficed."""
+        wr = min(self.rows, (r1 - r0) + 2 * COLLAPSE_MARGIN_CELLS)
+        wc = min(self.cols, (c1 - c0) + 2 * COLLAPSE_MARGIN_CELLS)
+        top = int(np.clip((r0 + r1) // 2 - wr // 2, 0, self.rows - wr))
+        left = int(np.clip((c0 + c1) // 2 - wc // 2, 0, self.cols - wc))
+        view = self.h[top : top + wr, left : left + wc]
+        basin = np.zeros(view.shape, dtype=bool)
+        basin[max(0, r0 - top) : r1 - top, max(0, c0 - left) : c1 - left] = True
+        before = view.copy()
+        collapse(view, self.tan_repose, self.cell_x_mm, self.cell_y_mm, basin)
+        changed = np.abs(view - before) > 1e-9
+        edges = (
+            top > 0 and changed[0].any(),
+            top + wr < self.rows and changed[-1].any(),
+            left > 0 and changed[:, 0].any(),
+            left + wc < self.cols and changed[:, -1].any(),
+        )
+        if not any(edges):
+            return True
+        view[:] = before
+        full = np.zeros(self.h.shape, dtype=bool)
+        full[r0:r1, c0:c1] = True
+        collapse(self.h, self.tan_repose, self.cell_x_mm, self.cell_y_mm, full)
+        return False
 
-    def window_around(self, lx: float, ly: float, half_mm: float) -> tuple[int, int, int, int]:
-        c = lx / self.cell_x_mm
-        r = ly / self.cell_y_mm
-        hc = half_mm / self.cell_x_mm
-        hr = half_mm / self.cell_y_mm
-        return int(r - hr), int(r + hr) + 1, int(c - hc), int(c + hc) + 1
-
-    def deposit(self, lx: float, ly: float, mass_g: float, sigma_mm: float) -> float:
-        """Drop `mass_g` as a Gaussian heap centred at (lx, ly), then let it flow.
-
-        Material that would land beyond a wall slides down the wall into the tray (the
-        heap is renormalised inside the tray), so all of it stays. Returns the mass placed
-        (minus any that overflowed the rim)."""
+    def deposit(self, lx: float, ly: float, mass_g: float) -> float:
+        """Drop `mass_g` at (lx, ly): it forms a cone at the angle of repose on the surface,
+        against a wall if it lands near one (walls are closed). Returns the mass placed;
+        what would rise above the rim falls out of the tray (`overflow_g`)."""
         if mass_g <= 0.0:
             return 0.0
-        half = 3.0 * sigma_mm
-        r0, c0, _ = self.coverage(lx - half, lx + half, ly - half, ly + half)
-        r1 = min(self.rows, r0 + int(np.ceil(2 * half / self.cell_y_mm)) + 2)
-        c1 = min(self.cols, c0 + int(np.ceil(2 * half / self.cell_x_mm)) + 2)
-        xs = (np.arange(c0, c1) + 0.5) * self.cell_x_mm - lx
-        ys = (np.arange(r0, r1) + 0.5) * self.cell_y_mm - ly
-        g = np.exp(-0.5 * (ys[:, None] ** 2 + xs[None, :] ** 2) / sigma_mm**2)
-        total = g.sum()
-        if total <= 0.0:
-            g = np.ones_like(g)
-            total = g.sum()
-        vol = mass_g / self.density_g_mm3
-        self.h[r0:r1, c0:c1] += g * (vol / (total * self.cell_area_mm2))
-        pad = int(np.ceil(half / self.cell_x_mm)) + 6
-        self.relax((r0 - pad, r1 + pad, c0 - pad, c1 + pad))
-        return mass_g - self._spill_over_rim()
-
-    def _spill_over_rim(self) -> float:
-        over = self.h > self.depth_mm
-        if not over.any():
-            return 0.0
-        lost = float((self.h[over] - self.depth_mm).sum()) * self.cell_area_mm2
-        self.h[over] = self.depth_mm
+        lost = deposit_cone(self.h, mass_g / self.density_g_mm3, lx / self.cell_x_mm - 0.5,
+                            ly / self.cell_y_mm - 0.5, self.tan_repose, self.cell_x_mm,
+                            self.cell_y_mm, self.depth_mm)
         lost_g = lost * self.density_g_mm3
         self.overflow_g += lost_g
-        return lost_g
+        return mass_g - lost_g
 
 
 def pour(tray: Tray, mass_g: float, piles: int, rng: np.random.Generator) -> None:
@@ -164,15 +161,17 @@ def pour(tray: Tray, mass_g: float, piles: int, rng: np.random.Generator) -> Non
         kx, ky = rng.uniform(-1, 1, 2) * 2 * np.pi / rng.uniform(120, 400)
         base += rng.uniform(2.0, 6.0) * np.sin(kx * x + ky * y + rng.uniform(0, 2 * np.pi))
 
+    dists = [np.hypot(x - cx[k], y - cy[k]) for k in range(piles)]
+
     def shape(offset: float) -> np.ndarray:
         cones = np.full_like(x, -np.inf)
         for k in range(piles):
-            r = np.hypot(x - cx[k], y - cy[k])
-            cones = np.maximum(cones, offset + weight[k] - slope[k] * r)
-        return np.clip(np.maximum(cones, 0.4 * offset + base), 0.0, tray.depth_mm * 0.8)
+            cones = np.maximum(cones, offset + weight[k] - slope[k] * dists[k])
+        raw = np.clip(np.maximum(cones, 0.4 * offset + base), 0.0, tray.depth_mm * 0.8)
+        return lower_envelope(raw, tray.tan_repose, tray.cell_x_mm, tray.cell_y_mm)
 
     lo, hi = 0.0, tray.depth_mm
-    for _ in range(40):
+    for _ in range(30):
         mid = 0.5 * (lo + hi)
         if shape(mid).sum() * tray.cell_area_mm2 < vol:
             lo = mid
@@ -180,5 +179,5 @@ def pour(tray: Tray, mass_g: float, piles: int, rng: np.random.Generator) -> Non
             hi = mid
     h = shape(hi)
     total = h.sum() * tray.cell_area_mm2
-    tray.h[:] = h * (vol / total) if total > 0 else vol / (tray.rows * tray.cols)
-    tray.relax()
+    # the bisection leaves < 1e-6 of the volume: scale it away (slopes change by as little)
+    tray.h[:] = h * (vol / total) if total > 0 else vol / (tray.rows * tray.cols * tray.cell_area_mm2)

@@ -78,7 +78,16 @@ class InputNorm:
         for the patch and the dense path.
         """
         lut = self.rgb_lut()
+        if rgb.ndim == 3:
+            return _lut_planes(rgb, lut)
         return np.stack([lut[c][rgb[..., c]] for c in range(3)], axis=-3)
+
+
+def _lut_planes(rgb: np.ndarray, lut: np.ndarray) -> np.ndarray:
+    """H x W x 3 uint8 -> 3 x H x W float32 through one table per channel (cv2.LUT: fast)."""
+    planes = cv2.split(np.ascontiguousarray(rgb))
+    return np.stack([cv2.LUT(planes[c], np.ascontiguousarray(lut[c].reshape(1, 256)))
+                     for c in range(3)])
 
 
 def fill_remaining_holes(height: np.ndarray, max_rounds: int = 20) -> np.ndarray:
@@ -157,9 +166,7 @@ def dense_tensor(rgb: np.ndarray, height: np.ndarray, norm: InputNorm) -> torch.
     if norm.height_mode != "relative":
         raise ValueError("the dense transform needs height_mode 'relative'")
     x = np.empty((1, 4) + height.shape, np.float32)
-    lut = norm.rgb_lut()
-    for c in range(3):
-        np.take(lut[c], rgb[..., c], out=x[0, c])
+    x[0, :3] = _lut_planes(rgb, norm.rgb_lut())
     np.subtract(height, np.float32(norm.height_mean), out=x[0, 3], dtype=np.float32)
     x[0, 3] /= np.float32(norm.height_std)
     return torch.from_numpy(x)

@@ -64,6 +64,7 @@ class GantryBridge:
         self._last_status = 0.0
         self._was_connected = False
         self._publish_now = False
+        self._last_key: tuple[int, int, float, float, float] | None = None
         bus.subscribe(ch.GANTRY_COMMAND, gantry_command_t, self._on_command)
 
     # --- commands -------------------------------------------------------------------
@@ -77,8 +78,10 @@ class GantryBridge:
         self.bus.reject(ch.GANTRY_COMMAND, self.last_refusal)
 
     def handle_command(self, msg: gantry_command_t) -> None:
-        if msg.seq == self.command_seq:
+        key = (msg.seq, msg.command, msg.x_mm, msg.y_mm, msg.z_mm)
+        if key == self._last_key and msg.command != gantry_command_t.FAULT_RESET:
             return  # the same command again (a resend): already accepted, nothing to do
+        self._last_key = key
         if msg.command == gantry_command_t.FAULT_RESET:
             self.fault_reset(msg)
             return
@@ -185,8 +188,8 @@ class GantryBridge:
         return True
 
     def abort(self, reason: str) -> None:
-        self._publish_now = True
         if self.path or self.waypoint is not None:
+            self._publish_now = True
             log.error("move seq %d aborted: %s", self.command_seq, reason)
         self.path, self.waypoint = [], None
         self.active_command = -1

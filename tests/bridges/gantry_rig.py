@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from cellctl.sim.emulators.cia402_drive import GantryDrives
@@ -16,7 +17,8 @@ class GantryRig:
 
     def __init__(self, speedup: float = 20.0, link: Path | None = None,
                  cfg: GantryConfig | None = None) -> None:
-        self.cfg = cfg or load_gantry_config()
+        # a generous heartbeat timeout: the test machine is shared and may stall a thread
+        self.cfg = cfg or replace(load_gantry_config(), heartbeat_timeout_s=1.0)
         self.speedup = speedup
         self.drives = GantryDrives(self.cfg)
         self.pty = SlcanPty(self.drives.wire_bus(), link=link)

@@ -115,7 +115,8 @@ def test_every_path_ends_at_the_target_and_travels_at_safe_height(start, target)
         assert path[-1] == target
     prev = start
     for point in path:
-        if (point[0], point[1]) != (prev[0], prev[1]):
+        w = CFG.position_window_mm
+        if abs(point[0] - prev[0]) > w or abs(point[1] - prev[1]) > w:   # travel, not a nudge
             assert point[2] >= CFG.safe_z_mm and prev[2] >= CFG.safe_z_mm - CFG.position_window_mm
         prev = point
 

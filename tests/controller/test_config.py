@@ -32,6 +32,8 @@ def test_packaged_files_load():
     ({"trays": {"min_markers": 5}}, "trays.min_markers"),
     ({"timeout": {}}, "timeout"),
     ({"rates": {"state_hz": True}}, "rates.state_hz"),
+    ({"frames": {"camera_depth": "jpeg"}}, "frames.camera_depth"),
+    ({"weigh": {"settle_min_s": -1.0}}, "weigh.settle_min_s"),
 ])
 def test_bad_values_name_their_field(data, field):
     with pytest.raises(ConfigError) as err:

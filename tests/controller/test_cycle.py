@@ -126,3 +126,20 @@ def test_pause_holds_at_home_and_resume_continues(make_rig):
     rig.command(cell_command_t.RESUME)
     assert rig.run_until(lambda: rig.state == "IDLE", 60)
     assert rig.transitions() == ["IDLE", *CYCLE, "HOME", "PAUSED", *CYCLE, "HOME", "IDLE"]
+
+
+def test_compressed_frames_give_the_same_grasp_decisions(make_rig):
+    plain = make_rig(seed=3)
+    packed = make_rig(seed=3, config=with_config(
+        load_controller(), camera_rgb_compression="png", camera_depth_compression="zlib",
+        plan_rgb_compression="png", plan_depth_compression="png"))
+    for rig in (plain, packed):
+        rig.order(count=1)
+        rig.run_for(0.05)
+        rig.start("serve")
+        assert rig.run_until(lambda r=rig: r.state == "IDLE" and r.results, 60)
+    assert packed.mocks.planner.requests[0].frame.rgb_compression == 1
+    assert len(packed.mocks.planner.requests[0].frame.rgb) < \
+        len(plain.mocks.planner.requests[0].frame.rgb) / 2
+    a, b = plain.results[0], packed.results[0]
+    assert (a.x_mm, a.y_mm, a.z_mm) == (b.x_mm, b.y_mm, b.z_mm)

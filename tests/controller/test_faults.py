@@ -183,3 +183,51 @@ def test_a_state_that_lasts_too_long_faults(make_rig):
     rig.start("serve")
     assert rig.run_until(lambda: rig.state == "FAULT", 60)
     assert "stuck in PLAN for more than 2 s" in rig.published()[-1][1]
+
+
+def test_a_bug_in_a_state_is_a_fault_not_a_crash(make_rig, monkeypatch):
+    from cellctl.controller.states.place import Place
+    from cellctl.controller.states.plan import Plan
+
+    def broken(self, cell):
+        raise ZeroDivisionError("division by zero")
+
+    monkeypatch.setattr(Plan, "run", broken)
+    rig = make_rig()
+    rig.start("collect", 1)
+    assert rig.run_until(lambda: rig.state == "FAULT", 30)
+    assert rig.published()[-1] == ("FAULT", "internal error in PLAN: division by zero")
+    monkeypatch.undo()
+
+    monkeypatch.setattr(Place, "on_enter", broken)
+    rig.command(cell_command_t.RESET)
+    rig.run_for(0.2)
+    rig.start("collect", 1)
+    assert rig.run_until(lambda: rig.state == "FAULT", 30)
+    assert rig.transitions()[-2:] == ["PLACE", "FAULT"]
+    assert "internal error entering PLACE: division by zero" in rig.published()[-1][1]
+
+
+def test_a_gantry_reporting_a_position_outside_the_workspace_faults(make_rig):
+    rig = make_rig()
+    rig.start("collect", 1)
+    assert rig.run_until(lambda: rig.state == "CAPTURE", 30)
+    rig.mocks.world.xyz = (5000.0, 100.0, 200.0)          # an encoder gone mad
+    assert rig.run_until(lambda: rig.state == "FAULT", 5)
+    assert "gantry reports (5000, 100, 200) mm, outside the workspace" in rig.published()[-1][1]
+
+
+def test_a_planner_answer_to_another_request_is_ignored(make_rig):
+    from cellctl.bus import channels as ch
+    from cellctl.msgs import plan_response_t
+
+    rig = make_rig([Rule("planner", "silent", nth=1, times=0)])
+    rig.order()
+    rig.run_for(0.05)
+    rig.start("serve")
+    assert rig.run_until(lambda: rig.state == "PLAN", 30)
+    stray = plan_response_t()
+    stray.request_id, stray.ok, stray.x_mm, stray.y_mm = 12345, True, 300.0, 200.0
+    rig.bus.publish(ch.PLAN_RESPONSE, stray)
+    rig.run_for(1.0)
+    assert rig.state == "PLAN"                              # still waiting for its own answer

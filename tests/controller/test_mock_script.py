@@ -103,3 +103,15 @@ def test_mock_process_follows_its_script_and_signed_cli_commands(hub, tmp_path):
         for proc in procs:
             proc.wait(timeout=10)
         notify.close()
+
+
+def test_only_some_mocks(tmp_path):
+    from cellctl.controller.clock import FakeClock
+    from cellctl.controller.config import load_cell
+    from cellctl.mocks.cell import MockCell
+
+    cell = MockCell(Bus("memq://"), FakeClock(), load_cell(), only=["gantry", "scale_a"])
+    assert [d.name for d in cell.devices] == ["scale_a", "gantry"]
+    assert cell.camera is None and cell.planner is None
+    with pytest.raises(ValueError, match="unknown mock device"):
+        MockCell(Bus("memq://"), FakeClock(), load_cell(), only=["toaster"])

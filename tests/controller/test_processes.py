@@ -11,7 +11,7 @@ import pytest
 from cellctl.bus import Bus
 from cellctl.bus import channels as ch
 from cellctl.controller.table import CYCLE
-from cellctl.msgs import cell_state_t, gantry_command_t, grasp_result_t
+from cellctl.msgs import cell_state_t, device_health_t, gantry_command_t, grasp_result_t
 from cellctl.ops.send import make_command
 
 pytestmark = [pytest.mark.hub, pytest.mark.slow]
@@ -27,7 +27,9 @@ def cell(hub, tmp_path):
                           str(tmp_path / "samples.db"), "--state-dir", str(tmp_path)], env=env),
     ]
     bus = Bus(hub.url)
-    seen = {"states": [], "results": [], "gantry": []}
+    seen = {"states": [], "results": [], "gantry": [], "health": []}
+    bus.subscribe(ch.health("controller"), device_health_t,
+                  lambda _c, m: seen["health"].append(m))
     bus.subscribe(ch.CELL_STATE, cell_state_t, lambda _c, m: seen["states"].append(m))
     bus.subscribe(ch.GRASP_RESULT, grasp_result_t, lambda _c, m: seen["results"].append(m))
     bus.subscribe(ch.GANTRY_COMMAND, gantry_command_t, lambda _c, m: seen["gantry"].append(m))
@@ -60,6 +62,8 @@ def test_full_cycle_between_processes(cell):
     assert result.sample_id >= 1 and 10.0 < result.measured_g < 40.0
     assert abs(result.pick_delta_g - result.place_delta_g) <= 3.0
     assert seen["states"][-1].samples_stored == 1
+    assert seen["health"] and seen["health"][-1].process == "controller"
+    assert seen["health"][-1].status == device_health_t.OK
     assert all(p.poll() is None for p in procs)
 
 
@@ -79,3 +83,28 @@ def test_estop_between_processes(cell):
     assert bus.spin_until(lambda: seen["states"][-1].state == "IDLE", 5)
     assert "RESET" in seen["states"][-1].reason
     assert all(p.poll() is None for p in procs)
+
+
+def test_a_killed_controller_restarts_in_idle_and_moves_nothing(cell, hub, tmp_path):
+    bus, seen, procs = cell
+    first = make_command("start", "collect", 0, sender="pytest")
+    bus.publish(ch.CELL_COMMAND, first)
+    assert bus.spin_until(lambda: seen["states"][-1].state == "PICK", 60)
+    procs[1].kill()                                         # kill -9 mid-grasp
+    procs[1].wait()
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    procs[1] = subprocess.Popen([sys.executable, "-m", "cellctl.cli", "controller", "--url",
+                                 hub.url, "--store", str(tmp_path / "samples.db"),
+                                 "--state-dir", str(tmp_path)], env=env)
+    seen["states"].clear()
+    assert bus.spin_until(lambda: bool(seen["states"]), 20)
+    moves = len(seen["gantry"])
+    bus.spin_until(lambda: False, 2.0)
+    assert {s.state for s in seen["states"]} == {"IDLE"}
+    assert len(seen["gantry"]) == moves                      # it does not resume by itself
+    # the START of before the crash, replayed, is refused by the restarted controller
+    bus.publish(ch.CELL_COMMAND, first)
+    assert bus.spin_until(lambda: seen["states"][-1].rejected_messages == 1, 5)
+    assert seen["states"][-1].state == "IDLE"
+    bus.publish(ch.CELL_COMMAND, make_command("start", "collect", 1, sender="pytest"))
+    assert bus.spin_until(lambda: seen["states"][-1].state == "HOME", 10)

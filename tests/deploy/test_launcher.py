@@ -149,9 +149,8 @@ profiles = ["sim"]
 """
     cell = Cell(sim=True, table=table(tmp_path, extra), workdir=tmp_path, program=PROGRAM,
                 only=["sick"], health_timeout_s=3)
-    with pytest.raises(LaunchError, match="sick not healthy.*FAULT"):
-        with cell:
-            pass
+    with pytest.raises(LaunchError, match="sick not healthy.*FAULT"), cell:
+        pass
     pid = cell.pid("sick")
     assert pid is not None and not cell.children["sick"].running()
 

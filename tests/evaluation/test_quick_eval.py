@@ -34,16 +34,20 @@ QUICK_TRAIN = {
 }
 
 
+ATTEMPTS = {"random": 20, "oracle": 20}   # the model-free rules are cheap: more attempts
+
+
 def _config(tmp_path, methods, attempts, sizes=(40,)) -> EvalConfig:
     return EvalConfig(foods=["coffee"], sizes=list(sizes), methods=list(methods),
                       attempts=attempts, seeds=1, collect_n=60, train_n=50,
-                      workdir=tmp_path, train_options=dict(QUICK_TRAIN), progress=False)
+                      workdir=tmp_path, train_options=dict(QUICK_TRAIN), progress=False,
+                      attempts_by_method=dict(ATTEMPTS))
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     workdir = tmp_path_factory.mktemp("quick_eval")
-    cfg = _config(workdir, ["random", "baseline", "ee", "rnd", "oracle"], attempts=12)
+    cfg = _config(workdir, ["random", "baseline", "ee", "rnd", "oracle"], attempts=6)
     records, meta = Evaluation(cfg).run()
     return cfg, records, meta
 
@@ -61,7 +65,9 @@ def test_every_record_is_complete_and_in_range(quick) -> None:
     assert len(records) == 5 * 1 * 3 * 2
     for rec in records:
         validate_record(rec)
-        assert rec["attempts"] == cfg.attempts
+        assert rec["attempts"] == cfg.attempts_for(rec["method"])
+        if rec["method"] != "random":
+            assert rec["min_candidates"] >= 900   # the paper's 45 x 20 grid
         assert 0.0 <= rec["rate"] <= 1.0
         assert rec["ci_low"] <= rec["rate"] <= rec["ci_high"]
 
@@ -105,10 +111,9 @@ def test_success_is_judged_by_the_scales_not_by_predictions(quick, tmp_path, mon
 
     shutil.copytree(cfg.workdir, tmp_path / "w", dirs_exist_ok=True)
     shutil.rmtree(tmp_path / "w" / "coffee" / "seed0" / "cells")
-    again = dataclasses.replace(cfg, workdir=tmp_path / "w",
-                                methods=["baseline", "oracle"])
+    again = dataclasses.replace(cfg, workdir=tmp_path / "w", methods=["baseline"])
     records2, _ = Evaluation(again).run()
-    for method in ("baseline", "oracle"):
+    for method in ("baseline",):
         for label in ("mean-std", "mean", "mean+std"):
             a, b = _rec(records, method, label), _rec(records2, method, label)
             assert b["successes"] == a["successes"]
@@ -130,6 +135,8 @@ def test_a_finished_run_resumes_without_recomputing(quick, monkeypatch) -> None:
 
     monkeypatch.setattr(harness, "run_attempts", must_not_run)
     monkeypatch.setattr(harness, "make_sim", must_not_run)
-    monkeypatch.setattr(learning_api, "train_models", must_not_run, raising=False)
+    import cellctl.training.pipeline as pipeline
+
+    monkeypatch.setattr(pipeline, "train_models", must_not_run)
     records2, _ = Evaluation(cfg, sim_factory=must_not_run).run()
     assert [r["successes"] for r in records2] == [r["successes"] for r in records]

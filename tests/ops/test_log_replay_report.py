@@ -186,3 +186,24 @@ def test_prune_keeps_the_newest_files(tmp_path):
     assert [p.name[:16] for p in removed] == ["cellctl-20260100", "cellctl-20260101",
                                               "cellctl-20260102"]
     assert len(log_files(tmp_path)) == 2
+
+
+def test_onto_the_live_bus_device_commands_are_left_out(hub, tmp_path, monkeypatch):
+    from cellctl.cli import main
+    from cellctl.msgs import cell_command_t, gantry_command_t
+
+    path = tmp_path / "t.lcmlog"
+    log = lcm.EventLog(str(path), "w", overwrite=True)
+    log.write_event(1, channels.GANTRY_COMMAND, gantry_command_t().encode())
+    log.write_event(2, channels.CELL_COMMAND, cell_command_t().encode())
+    log.close()
+    bus = Bus(hub.url)
+    got = []
+    bus.subscribe(channels.GANTRY_COMMAND, gantry_command_t, lambda c, m: got.append(c))
+    bus.subscribe(channels.CELL_COMMAND, cell_command_t, lambda c, m: got.append(c))
+    bus.drain(0.3)
+    monkeypatch.setenv("LCM_DEFAULT_URL", hub.url)
+    assert main(["replay", str(path), "--url", hub.url, "--onto-live-bus", "--speed", "0"]) == 0
+    assert bus.spin_until(lambda: len(got) >= 1, 5)
+    bus.drain(0.5)
+    assert got == [channels.CELL_COMMAND]

@@ -170,12 +170,16 @@ def test_a_grasp_through_every_wire_is_weighed_by_both_scales(cell):
     cell.gripper_command(gripper_command_t.OPEN)
     cell.move(*TRAY_A_CENTRE, surface - 20.0)
     cell.gripper_command(gripper_command_t.CLOSE)
+    # the runner's loop turns the close into a grasp on its next pass
+    assert cell.spin(lambda: cell.get(ch.SIM_TRUTH).grasps == 1, timeout_s=1.0)
     truth = cell.get(ch.SIM_TRUTH)
-    assert truth.grasps == 1 and truth.last_grasp_g > 0
+    assert truth.last_grasp_g > 0
     grasped = truth.last_grasp_g
     cell.move(*TRAY_B_CENTRE, 190.0)
+    tray_b = truth.tray_mass_g[1]
     cell.gripper_command(gripper_command_t.OPEN)
-    time.sleep(0.05)
+    assert cell.spin(lambda: cell.get(ch.SIM_TRUTH).tray_mass_g[1] != tray_b, timeout_s=1.0)
+    cell.spin(lambda: False, timeout_s=0.3)          # 12 simulated seconds: both scales settle
     a1, b1 = cell.stable("a"), cell.stable("b")
     assert a0 - a1 == pytest.approx(grasped, abs=1.5)
     assert b1 - b0 == pytest.approx(grasped, abs=1.5 + 0.3 * grasped)   # transit spill
@@ -238,6 +242,27 @@ def test_camera_frames_through_the_camera_bridge(cell):
     assert [f.frame_id for f in frames] == [9]
     frame = decode_frame(frames[0])
     assert frame.rgb.shape[2] == 3 and np.isfinite(frame.depth_mm).mean() > 0.5
+
+
+def test_scheduled_faults_fire_and_expire(tmp_path):
+    from cellctl.sim.runner import ScheduledFault
+
+    bus = Bus("memq://")
+    runner = SimRunner(SimCell(load_food("coffee"), seed=1), bus, tmp_path / "run.json",
+                       faults=[ScheduledFault(0.0, "camera", "nan_storm", 0.2),
+                               ScheduledFault(0.0, "gantry", "silence", 0.2),
+                               ScheduledFault(0.0, "gantry", "bogus")])
+    runner.start()
+    try:
+        runner.step()
+        assert runner.camera.fault == "nan_storm" and runner.slcan.silenced
+        assert runner.faults_injected == 2 and not runner.schedule
+        time.sleep(0.25)
+        runner.step()
+        runner.camera.serve_pending()
+        assert runner.camera.fault == "" and not runner.slcan.silenced
+    finally:
+        runner.stop()
 
 
 def test_fault_file_loads_and_names_bad_fields(tmp_path):

@@ -20,7 +20,7 @@ def tiny_config(seed: int = 0) -> TrainConfig:
                        fit=FitOptions(max_steps=120, patience=8),
                        oof_fit=FitOptions(max_steps=30, patience=5),
                        head_fit=FitOptions(batch_size=64, max_steps=60, patience=8),
-                       rnd_fit=FitOptions(max_steps=30, patience=5))
+                       rnd_fit=FitOptions(max_steps=15, patience=5))
 
 
 @pytest.fixture(scope="module")

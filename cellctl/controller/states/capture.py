@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from cellctl.controller.config import compression_code
 from cellctl.controller.context import Cell
 from cellctl.controller.devices import DONE, FAILED
 from cellctl.controller.states.base import StateWork, Step
@@ -13,8 +14,10 @@ class Capture(StateWork):
     def on_enter(self, cell: Cell) -> None:
         t, r = cell.config.timeouts, cell.config.retries
         n = cell.cycle.averager.captures + 1 if cell.cycle else 1
-        self.request, self.ids = cell.devices.camera.request(f"capture {n}", t.camera_s,
-                                                             r.camera)
+        cfg = cell.config
+        self.request, self.ids = cell.devices.camera.request(
+            f"capture {n}", t.camera_s, r.camera, compression_code(cfg.camera_rgb_compression),
+            compression_code(cfg.camera_depth_compression))
 
     def run(self, cell: Cell) -> Step | None:
         outcome = self.request.poll()

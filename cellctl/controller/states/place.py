@@ -38,7 +38,8 @@ class Place(StateWork):
         if outcome == FAILED:
             return Step("fault", reason)
         if not self.marked and "release" in self.sequence.completed:
-            cell.devices.scales.mark()   # WEIGH counts only readings after the release
+            # WEIGH counts only readings from settle_min_s after the release
+            cell.devices.scales.mark(cell.config.settle_min_s)
             self.marked = True
         if outcome == DONE:
             c = cell.cycle

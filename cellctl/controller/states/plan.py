@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from cellctl.controller.config import compression_code
 from cellctl.controller.context import Cell
 from cellctl.controller.decisions import grasp_height, insertion_z, random_grasp_point
 from cellctl.controller.devices import DONE, FAILED
@@ -31,7 +32,10 @@ class Plan(StateWork):
         assert cycle is not None and cycle.frame is not None and cycle.pick_tray is not None
         assert order is not None
         region = cycle.regions[cycle.pick_tray]
-        frame_msg = encode_frame(cycle.frame, utime=cell.clock.utime())
+        cfg = cell.config
+        frame_msg = encode_frame(cycle.frame, compression_code(cfg.plan_rgb_compression),
+                                 compression_code(cfg.plan_depth_compression),
+                                 utime=cell.clock.utime())
 
         def build(request_id: int) -> plan_request_t:
             msg = plan_request_t()

@@ -49,7 +49,7 @@ class Weigh(StateWork):
         ok5 = order is not None and success(weighing.mass_g, target, 5.0)
         ok10 = order is not None and success(weighing.mass_g, target, 10.0)
 
-        from cellctl.data.store import Sample, StoreError
+        from cellctl.data.store import Sample
 
         sample = Sample(
             food=cell.food, mode=run.mode, run_id=run.run_id, cycle=c.number,
@@ -63,9 +63,7 @@ class Weigh(StateWork):
             order_id=order.order_id if order is not None else "", utime=cell.clock.utime())
         try:
             sample_id = cell.store.add(sample)
-        except (StoreError, OSError, RuntimeError, ValueError) as exc:
-            return Step("fault", f"could not store the sample of cycle {c.number}: {exc}")
-        except Exception as exc:  # sqlite3 errors and the like: the cycle must not count
+        except Exception as exc:  # StoreError, sqlite3, OSError...: the cycle must not count
             return Step("fault", f"could not store the sample of cycle {c.number}: {exc}")
         cell.samples_stored += 1
         run.done += 1

@@ -1,0 +1,53 @@
+"""`cellctl bench train`: wall time to train mass, EE, EE-OOF and RND on 1000 samples."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import torch
+
+from cellctl.training.pipeline import TrainConfig, train_models
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--db", default=None, help="sample store (default: synthetic patches)")
+    parser.add_argument("--food", default="coffee")
+    parser.add_argument("--samples", type=int, default=1000)
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--json", default=None, help="write the figures to this file")
+
+
+def run(args: argparse.Namespace) -> int:
+    torch.set_num_threads(max(1, args.threads))
+    if args.db:
+        from cellctl.data.store import SampleStore
+        from cellctl.training.dataset import load_dataset
+
+        with SampleStore(args.db) as store:
+            data = load_dataset(store, args.food, args.samples)
+        rgb, height, mass, source = data.rgb, data.height, data.mass, args.db
+    else:
+        from cellctl.training.synthetic import synthetic_patches
+
+        rgb, height, mass = synthetic_patches(args.samples, seed=0)
+        source = "synthetic patches"
+    start = time.perf_counter()
+    result = train_models(rgb, height, mass, TrainConfig(progress=sys.stderr.isatty()))
+    train_s = time.perf_counter() - start
+    load = os.getloadavg()
+    m = result.metrics
+    print(f"training benchmark: {len(mass)} samples from {source}, torch threads "
+          f"{torch.get_num_threads()}, {os.cpu_count()} CPUs, load average {load[0]:.2f}")
+    print(f"  mass + {m['k_folds']} out-of-fold mass models + EE + EE-OOF + RND: "
+          f"{train_s:.1f} s")
+    print(f"  epochs: {m['epochs']}")
+    print(f"  mass validation RMSE {m['mass_val_rmse_g']:.2f} g "
+          f"(predicting the mean: {m['predict_mean_val_rmse_g']:.2f} g)")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"samples": int(len(mass)), "train_s": train_s}, fh, indent=1)
+    return 0

@@ -1,0 +1,65 @@
+"""`cellctl sim stats`: grasp-mass statistics of random grasps for a food (built-in or a file)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+import numpy as np
+
+from cellctl.sim.cell import SimCell
+from cellctl.sim.collect import run_random
+from cellctl.sim.food import FoodProfileError, load_food
+
+log = logging.getLogger(__name__)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--food", required=True, help="built-in food name or path to a .toml")
+    parser.add_argument("--grasps", type=int, default=1000, help="random grasps to make")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", metavar="FILE", help="write the statistics as JSON here")
+
+
+def grasp_stats(food_name: str, grasps: int, seed: int = 0, progress: bool = False) -> dict:
+    food = load_food(food_name)
+    cell = SimCell(food, seed=seed)
+    result = run_random(cell, grasps, seed=seed, progress=progress)
+    m = result.mass_g
+    return {
+        "food": food.name,
+        "grasps": int(grasps),
+        "mean_g": float(m.mean()),
+        "std_g": float(m.std(ddof=1)) if m.size > 1 else 0.0,
+        "seed": int(seed),
+        "min_g": float(m.min()),
+        "max_g": float(m.max()),
+        "noise_std_g_mean": float(result.noise_std_g.mean()),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.grasps < 1:
+        print("cellctl sim stats: --grasps must be at least 1", file=sys.stderr)
+        return 2
+    try:
+        stats = grasp_stats(args.food, args.grasps, args.seed, progress=sys.stderr.isatty())
+    except FoodProfileError as exc:
+        print(f"cellctl sim stats: {exc}", file=sys.stderr)
+        return 2
+    print(f"{stats['food']}: {stats['grasps']} random grasps, "
+          f"mean {stats['mean_g']:.1f} g, std {stats['std_g']:.1f} g "
+          f"(range {stats['min_g']:.1f} .. {stats['max_g']:.1f} g)")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(stats, fh, indent=2)
+        log.info("statistics written to %s", args.json)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    ns = argparse.ArgumentParser()
+    configure(ns)
+    raise SystemExit(run(ns.parse_args()))
