@@ -46,14 +46,58 @@ CAP_CM3 = 140.0 # volume the closed fingers hold
 FLOOR_MM = 1.0  # the fingertips stop this far above the tray floor
 RIM_MM = 12.0 # roughness that counts as a full "rim"
 WALL_MM = 12.0  # decay length of the wall effect
-SAMPLE_MM = 2.0  # spacing of the footprint sample points
-NX = int(round(SPAN_MM / SAMPLE_MM))
-NY = int(round(WIDTH_MM / SAMPLE_MM))
-_DX = (np.arange(NX) + 0.5) * SAMPLE_MM - SPAN_MM / 2
-_DY = (np.arange(NY) + 0.5) * SAMPLE_MM - WIDTH_MM / 2
-_SXX = float((_DX**2).sum() * NY)
-_SYY = float((_DY**2).sum() * NX)
 DEFAULT_DEPTH_MM = 20.0
+
+
+class _Sampler:
+    """Footprint sample points, one per height-field cell pitch, for one tray shape.
+
+    With the sample pitch equal to the cell pitch, every sample of a candidate shares the
+    same sub-cell offset, so the bilinear surface under the whole footprint is one block
+    copy (a sliding-window view of the edge-padded field) and two interpolation passes."""
+
+    def __init__(self, tray: Tray) -> None:
+        self.nx = int(round(SPAN_MM / tray.cell_x_mm))
+        self.ny = int(round(WIDTH_MM / tray.cell_y_mm))
+        self.dx = ((np.arange(self.nx) - (self.nx - 1) / 2) * tray.cell_x_mm).astype(np.float32)
+        self.dy = ((np.arange(self.ny) - (self.ny - 1) / 2) * tray.cell_y_mm).astype(np.float32)
+        self.sxx = float((self.dx.astype(np.float64) ** 2).sum() * self.ny)
+        self.syy = float((self.dy.astype(np.float64) ** 2).sum() * self.nx)
+        self.pad = max(self.nx, self.ny) // 2 + 3
+        self.area = tray.cell_x_mm * tray.cell_y_mm
+
+
+_SAMPLERS: dict[tuple[int, int, float, float], _Sampler] = {}
+
+
+def _sampler(tray: Tray) -> _Sampler:
+    key = (tray.rows, tray.cols, tray.cell_x_mm, tray.cell_y_mm)
+    if key not in _SAMPLERS:
+        _SAMPLERS[key] = _Sampler(tray)
+    return _SAMPLERS[key]
+
+
+def _footprint_heights(tray: Tray, sp: _Sampler, lx: np.ndarray, ly: np.ndarray):
+    """Bilinear surface at every footprint sample, (n, ny, nx) float32, and the inside mask."""
+    pad = sp.pad
+    hp = np.pad(tray.h.astype(np.float32), pad, mode="edge")
+    fc0 = lx / tray.cell_x_mm - 0.5 - (sp.nx - 1) / 2  # fractional cell of the first sample
+    fr0 = ly / tray.cell_y_mm - 0.5 - (sp.ny - 1) / 2
+    fc0 = np.clip(fc0, -pad + 1, tray.cols + pad - sp.nx - 2)
+    fr0 = np.clip(fr0, -pad + 1, tray.rows + pad - sp.ny - 2)
+    c0 = np.floor(fc0).astype(np.intp)
+    r0 = np.floor(fr0).astype(np.intp)
+    tc = (fc0 - c0).astype(np.float32)[:, None, None]
+    tr = (fr0 - r0).astype(np.float32)[:, None, None]
+    win = np.lib.stride_tricks.sliding_window_view(hp, (sp.ny + 1, sp.nx + 1))
+    b = win[r0 + pad, c0 + pad]  # (n, ny+1, nx+1) copy
+    bx = b[:, :, :-1] + tc * (b[:, :, 1:] - b[:, :, :-1])
+    hs = bx[:, :-1, :] + tr * (bx[:, 1:, :] - bx[:, :-1, :])
+    px = lx[:, None] + sp.dx[None, :]
+    py = ly[:, None] + sp.dy[None, :]
+    inx = (px >= 0) & (px <= tray.length_mm)
+    iny = (py >= 0) & (py <= tray.width_mm)
+    return hs, inx, iny
 
 
 @dataclass(frozen=True)
@@ -85,22 +129,24 @@ def features(
     lx = np.broadcast_to(lx, shape).ravel()
     ly = np.broadcast_to(ly, shape).ravel()
     tz = np.maximum(np.broadcast_to(np.asarray(tip_z, float), shape).ravel(), FLOOR_MM)
-    px = lx[:, None, None] + _DX[None, None, :]
-    py = ly[:, None, None] + _DY[None, :, None]
-    inside = (px >= 0) & (px <= tray.length_mm) & (py >= 0) & (py <= tray.width_mm)
-    hs = tray.surface(px, py)  # (n, NY, NX)
+    sp = _sampler(tray)
+    hs, inx, iny = _footprint_heights(tray, sp, lx, ly)
     hc = tray.surface(lx, ly)
-    col = np.clip(hs - tz[:, None, None], 0.0, HOLD_MM) * inside
-    cell_area = SAMPLE_MM * SAMPLE_MM
-    swept = col.sum(axis=(1, 2)) * cell_area / 1000.0  # cm3
+    col = np.clip(hs - tz.astype(np.float32)[:, None, None], 0.0, HOLD_MM)
+    col_x = col.sum(axis=2, where=inx[:, None, :]) if not inx.all() else col.sum(axis=2)
+    swept = (col_x * iny).sum(axis=1).astype(np.float64) * sp.area / 1000.0  # cm3
     cap = CAP_CM3 * (1.0 + food.compressibility)
     held = swept / (1.0 + (swept / cap) ** 4) ** 0.25
-    # best-fit plane over the footprint (separable on the symmetric sample grid)
-    mean = hs.mean(axis=(1, 2))
-    gx = (hs * _DX[None, None, :]).sum(axis=(1, 2)) / _SXX
-    gy = (hs * _DY[None, :, None]).sum(axis=(1, 2)) / _SYY
-    resid = hs - mean[:, None, None] - gx[:, None, None] * _DX - gy[:, None, None] * _DY[:, None]
-    rough = np.sqrt((resid**2).mean(axis=(1, 2)))
+    # best-fit plane over the footprint; the basis (1, dx, dy) is orthogonal on the grid
+    n_s = sp.nx * sp.ny
+    rows_sum = hs.sum(axis=2)  # (n, ny)
+    total = rows_sum.sum(axis=1).astype(np.float64)
+    mean = total / n_s
+    gx = (hs @ sp.dx).sum(axis=1).astype(np.float64) / sp.sxx
+    gy = (rows_sum @ sp.dy).astype(np.float64) / sp.syy
+    sq = np.einsum("nij,nij->n", hs, hs, dtype=np.float64)
+    resid2 = sq - n_s * mean**2 - gx**2 * sp.sxx - gy**2 * sp.syy
+    rough = np.sqrt(np.maximum(resid2, 0.0) / n_s)
     s = np.minimum(np.hypot(gx, gy) / food.tan_repose, 1.5)
     rim = np.minimum(rough / RIM_MM, 1.5)
     gap = np.minimum.reduce(

@@ -44,8 +44,8 @@ class TrainConfig:
     fit: FitOptions = field(default_factory=FitOptions)
     head_fit: FitOptions = field(
         default_factory=lambda: FitOptions(lr=3e-3, batch_size=64, max_steps=800))
-    oof_fit: FitOptions = field(default_factory=lambda: FitOptions(max_steps=400))
-    rnd_fit: FitOptions = field(default_factory=lambda: FitOptions(max_steps=500, patience=15))
+    oof_fit: FitOptions = field(default_factory=lambda: FitOptions(max_steps=300))
+    rnd_fit: FitOptions = field(default_factory=lambda: FitOptions(max_steps=400, patience=15))
     progress: bool = True
 
 
