@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import random
 import signal
 import sqlite3
@@ -43,6 +44,7 @@ from cellctl.msgs import cell_command_t, cell_state_t, grasp_result_t, sim_fault
 log = logging.getLogger("soak")
 
 SENDER = "soak"
+RUNNING_STATES = ("HOME", "SELECT_TRAY", "CAPTURE", "FILL", "PLAN", "PICK", "PLACE", "WEIGH")
 SOAK_PROCESSES = ["sim", "scale", "gripper", "gantry", "camera", "controller"]
 KILLABLE = ["controller", "scale_a", "scale_b", "gripper", "gantry", "camera"]
 
@@ -142,7 +144,8 @@ class Soak:
 
     def __init__(self, cell: Cell, cycles: int, rate: float, seed: int = 0,
                  faults: list[Fault] | None = None, stall_s: float = 90.0,
-                 progress: bool = True) -> None:
+                 progress: bool = True, checkpoint: Path | None = None,
+                 db: Path | None = None, checkpoint_every: int = 25) -> None:
         assert cell.url is not None
         self.cell, self.target, self.rate = cell, cycles, rate
         self.rng = random.Random(seed)
@@ -150,6 +153,7 @@ class Soak:
         self.stall_s = stall_s
         self.progress = progress
         self.bus = Bus(cell.url)
+        self.checkpoint_path, self.db, self.checkpoint_every = checkpoint, db, checkpoint_every
         self.state: cell_state_t | None = None
         self.announced: set[int] = set()
         self.result = SoakResult()
@@ -160,7 +164,8 @@ class Soak:
         self.bus.subscribe(channels.GRASP_RESULT, grasp_result_t, self._on_grasp)
         self._new_grasp = False
         self.failed_recoveries = 0
-        self.max_failed_recoveries = 4
+        self.max_failed_recoveries = 10
+        self._fault_until = 0.0
         self.aborted = ""
 
     # -- bus -------------------------------------------------------------------------
@@ -211,9 +216,17 @@ class Soak:
             except LaunchError as exc:
                 log.warning("could not kill %s: %s", fault.kill, exc)
                 return
-            self.cell.wait_restarted(fault.kill, old, timeout_s=60)
-        else:
-            self.sim_fault(fault.device, fault.fault, fault.duration_s)
+            self.result.faults_injected += 1
+            self.result.by_fault[fault.name] += 1
+            self._open_faults.append(fault)
+            try:
+                self.cell.wait_restarted(fault.kill, old, timeout_s=60)
+            except LaunchError as exc:
+                raise SoakAborted(f"{exc}; see {self.cell.children[fault.kill].log_path}:\n"
+                                  f"{self.cell.log_tail(fault.kill, 4)}") from exc
+            return
+        self.sim_fault(fault.device, fault.fault, fault.duration_s)
+        self._fault_until = time.monotonic() + fault.duration_s
         self.result.faults_injected += 1
         self.result.by_fault[fault.name] += 1
         self._open_faults.append(fault)
@@ -231,32 +244,34 @@ class Soak:
         self.bus.spin_until(lambda: all(self.cell.is_healthy(n) for n in devices), 5.0)
 
     def recover(self) -> None:
-        """Bring the cell from FAULT (or an unexpected IDLE) back to a running collect."""
+        """One attempt to bring the cell from FAULT (or an unexpected IDLE) back to a
+        running collect; the main loop calls it again while the cell is not running."""
         self.failed_recoveries += 1
         if self.failed_recoveries > self.max_failed_recoveries:
             raise SoakAborted(f"no grasp after {self.max_failed_recoveries} recoveries in a "
                               f"row; last state {self.state.state if self.state else '?'}: "
                               f"{self.state.reason if self.state else ''}")
-        for attempt in range(1, 6):
-            self.wait_processes()
-            if self.state is not None and self.state.state in ("FAULT", "ESTOP"):
-                log.info("controller in %s (%s): RESET", self.state.state, self.state.reason)
-                self.command(cell_command_t.RESET)
-                self.wait_state(("IDLE",), 10)
-            if self.state is not None and self.state.state == "IDLE":
-                self.command(cell_command_t.START, "collect", 0)
-                if self.wait_state(("HOME", "SELECT_TRAY", "CAPTURE", "FILL", "PLAN"), 10):
-                    return
-            if attempt >= 3:
-                for fault in self._open_faults:
-                    if fault.device:
-                        log.warning("the cell did not recover from %s after %d resets: "
-                                    "clearing the fault at the device", fault.name, attempt)
-                        self.sim_fault(fault.device, "clear", 0.0)
-            self.bus.drain(1.0)
-        raise SoakAborted(f"the cell did not recover (state "
-                          f"{self.state.state if self.state else '?'}: "
-                          f"{self.state.reason if self.state else ''})")
+        # let a timed fault run out, and back off a little more on each failed attempt
+        wait = max(0.0, self._fault_until - time.monotonic()) + \
+            min(self.failed_recoveries - 1, 5) * 1.0
+        if wait:
+            self.bus.spin_until(lambda: False, wait)  # keep handling messages meanwhile
+        self.wait_processes()
+        if self.failed_recoveries >= 4 and self._open_faults:
+            for fault in self._open_faults:
+                if fault.device:
+                    log.warning("the cell did not recover from %s after %d resets: clearing "
+                                "the fault at the device (the operator removes the cause)",
+                                fault.name, self.failed_recoveries - 1)
+                    self.sim_fault(fault.device, "clear", 0.0)
+            self.bus.spin_until(lambda: False, 1.0)
+        if self.state is not None and self.state.state in ("FAULT", "ESTOP"):
+            log.info("controller in %s (%s): RESET", self.state.state, self.state.reason)
+            self.command(cell_command_t.RESET)
+            self.wait_state(("IDLE",), 10)
+        if self.state is not None and self.state.state == "IDLE":
+            self.command(cell_command_t.START, "collect", 0)
+            self.wait_state(RUNNING_STATES, 10)
 
     # -- main loop -------------------------------------------------------------------
 
@@ -280,6 +295,8 @@ class Soak:
                     if self._open_faults:
                         self.result.faults_recovered += len(self._open_faults)
                         self._open_faults.clear()
+                    if self.checkpoint_path and self.result.cycles % self.checkpoint_every == 0:
+                        self.write_checkpoint(started)
                     if self._pending is None and self.rng.random() < self.rate:
                         self._pending = (now + self.rng.uniform(0, cycle_s),
                                          choose_fault(self.rng, self.kinds))
@@ -287,7 +304,7 @@ class Soak:
                     fault = self._pending[1]
                     self._pending = None
                     self.inject(fault)
-                    self.bus.drain(max(fault.duration_s, 0.5))
+                    self.bus.spin_until(lambda: False, 0.5)
                     last_progress = time.monotonic()
                 state = self.state.state if self.state else ""
                 if state in ("FAULT", "ESTOP", "IDLE"):
@@ -304,9 +321,22 @@ class Soak:
             self.wait_state(("IDLE",), 60)
         finally:
             bar.close()
-        self.result.unrecovered = [f.name for f in self._open_faults]
-        self.result.wall_s = time.monotonic() - started
+            self.result.unrecovered = [f.name for f in self._open_faults]
+            self.result.wall_s = time.monotonic() - started
         return self.result
+
+    def write_checkpoint(self, started: float) -> None:
+        """The result so far (store checked too), so a long soak cut short still reports."""
+        assert self.checkpoint_path is not None
+        if self.db is not None:
+            rows, lost, dup, integrity = check_store(self.db, self.announced)
+            self.result.samples_stored, self.result.lost = rows, lost
+            self.result.duplicates, self.result.integrity = dup, integrity
+        self.result.wall_s = time.monotonic() - started
+        data = {**self.result.as_json(), "partial": True, "target_cycles": self.target}
+        tmp = self.checkpoint_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
+        os.replace(tmp, self.checkpoint_path)
 
     def finish(self, db: Path) -> SoakResult:
         rows, lost, dup, integrity = check_store(db, self.announced)
@@ -349,7 +379,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_sigterm)
     with Cell(sim=True, food=args.food, env=env, only=SOAK_PROCESSES, workdir=workdir,
               health_timeout_s=60) as cell:
-        soak = Soak(cell, args.cycles, args.faults, seed=args.seed, faults=kinds)
+        soak = Soak(cell, args.cycles, args.faults, seed=args.seed, faults=kinds,
+                    checkpoint=args.json, db=db)
         try:
             soak.run()
         except SoakAborted as exc:

@@ -60,6 +60,17 @@ def test_replaying_a_recorded_run_onto_the_live_bus_moves_nothing(tmp_path):
         logger.wait(timeout=10)
         grasps_before = soak.result.cycles
 
+    # the report, from the log alone, agrees with what the soak saw live
+    from cellctl.ops.report import build_report
+
+    report = build_report([log_dir])
+    assert len(report.grasps) == grasps_before
+    assert {g["sample_id"] for g in report.grasps} == soak.announced
+    seq = report.state_sequence()
+    assert seq.count("WEIGH") >= grasps_before
+    assert {"controller", "scale_a", "scale_b", "gripper", "gantry", "camera"} <= \
+        set(report.processes)
+
     # the next day: a fresh cell with the same controller state directory
     with Cell(sim=True, env=env, only=SOAK_PROCESSES, workdir=tmp_path, health_timeout_s=60,
               quiet=True) as cell:

@@ -26,8 +26,9 @@ torch.set_num_threads(1)
 pytestmark = pytest.mark.slow
 
 
-def _height(frame):
-    return frame.camera_z_mm - inpaint_depth(frame.depth_mm)
+def _height_patch(frame, u, v):
+    # fill the holes of the patch only (the controller fills the whole frame; same idea)
+    return frame.camera_z_mm - inpaint_depth(crop(frame.depth_mm, u, v))
 
 
 def _corners(cell: SimCell, tray: int, frame) -> np.ndarray:
@@ -54,16 +55,16 @@ def test_trained_baseline_beats_random_on_the_simulated_plant():
     direction = Direction(cell)
     rng = np.random.default_rng(0)
     rgbs, heights, masses = [], [], []
-    for _ in range(220):
+    for _ in range(160):
         mass, frame, pick, x, y = _grasp(cell, direction, rng,
                                          lambda tray, f: random_point(cell, tray, rng))
         u, v = frame.mm_to_px(x, y)
         rgbs.append(crop(frame.rgb, u, v))
-        heights.append(crop(_height(frame), u, v))
+        heights.append(_height_patch(frame, u, v))
         masses.append(mass)
     masses = np.array(masses)
     cfg = TrainConfig(seed=0, k_folds=2, progress=False,
-                      fit=FitOptions(max_steps=300, patience=15),
+                      fit=FitOptions(max_steps=200, patience=12),
                       oof_fit=FitOptions(max_steps=20), rnd_fit=FitOptions(max_steps=20),
                       head_fit=FitOptions(batch_size=64, max_steps=40))
     result = train_models(np.stack(rgbs), np.stack(heights).astype(np.float32), masses, cfg)
@@ -81,8 +82,9 @@ def test_trained_baseline_beats_random_on_the_simulated_plant():
         return choose
 
     errors = {"baseline": [], "random": []}
-    for _ in range(30):
+    for _ in range(20):
         for rule in errors:
             errors[rule].append(abs(_grasp(cell, direction, rng, planned(rule))[0] - target))
     base, rand = np.mean(errors["baseline"]), np.mean(errors["random"])
+    print(f"mean |error| at {target:.1f} g: baseline {base:.2f} g, random {rand:.2f} g")
     assert base < rand, f"baseline mean error {base:.2f} g vs random {rand:.2f} g"

@@ -1,0 +1,156 @@
+"""`cellctl collect --food F --samples N --db PATH`: random grasps through the whole stack.
+
+The cell runs as separate processes over an LCM TCP hub on loopback, started by the
+launcher with the systemd units' command lines: the simulator behind its wires, both
+scale bridges, the gripper, gantry and camera bridges, and the controller in `collect`
+mode. The controller stores every weighed grasp in the SQLite store before it counts
+the cycle; this command only watches, recovers from faults with a RESET, and reports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from cellctl.bus import Bus
+from cellctl.data.store import SampleStore
+from cellctl.msgs import grasp_result_t
+from cellctl.ops.histogram import save_histogram, sparkline, text_histogram
+from cellctl.ops.session import CellSession, SessionError
+
+log = logging.getLogger("collect")
+
+COLLECT_PROCESSES = ["sim", "scale", "gripper", "gantry", "camera", "controller"]
+
+
+@dataclass
+class CollectResult:
+    food: str
+    requested: int
+    grasps: list[float] = field(default_factory=list)
+    stored_before: int = 0
+    stored_after: int = 0
+    faults: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+
+    @property
+    def cycles_per_s(self) -> float:
+        return len(self.grasps) / self.wall_s if self.wall_s > 0 else 0.0
+
+
+def cell_env(db: Path, seed: int, speedup: float, state_dir: Path) -> dict[str, str]:
+    return {"CELLCTL_DB": str(db), "CELLCTL_SIM_SEED": str(seed),
+            "CELLCTL_SIM_SPEEDUP": f"{speedup:g}", "CELLCTL_STATE_DIR": str(state_dir)}
+
+
+def drive_collection(session: CellSession, food: str, samples: int, store_count,
+                     max_faults: int = 10, stall_s: float = 120.0,
+                     progress: bool = True) -> CollectResult:
+    """Run collect cycles on a running cell until `samples` grasps are weighed and stored."""
+    result = CollectResult(food, samples, stored_before=store_count())
+    bar = tqdm(total=samples, unit="sample", desc=f"collect {food}", disable=not progress,
+               dynamic_ncols=True)
+
+    def on_grasp(msg: grasp_result_t) -> None:
+        if msg.sample_id < 0:
+            return
+        result.grasps.append(msg.measured_g)
+        bar.update(1)
+        rate = len(result.grasps) / max(1e-6, time.monotonic() - started)
+        bar.set_postfix_str(f"{rate:.2f} samples/s  {sparkline(result.grasps)}")
+
+    session.on_grasp = on_grasp
+    started = time.monotonic()
+    last_grasp = started
+    try:
+        session.start("collect", samples)
+        while len(result.grasps) < samples:
+            before = len(result.grasps)
+            session.spin(0.2)
+            now = time.monotonic()
+            if len(result.grasps) > before:
+                last_grasp = now
+            state = session.state_name
+            if state in ("FAULT", "ESTOP") or (state == "IDLE" and len(result.grasps) < samples):
+                reason = session.state.reason if session.state else ""
+                result.faults.append(f"{state}: {reason}")
+                if len(result.faults) > max_faults:
+                    raise SessionError(f"gave up after {max_faults} faults; last: {reason}")
+                log.warning("recovering from %s (%s) with RESET and START", state, reason)
+                session.start("collect", samples - len(result.grasps))
+                last_grasp = time.monotonic()
+            elif now - last_grasp > stall_s:
+                raise SessionError(f"no grasp for {stall_s:.0f} s: {session.describe()}")
+        session.stop()
+    finally:
+        bar.close()
+        result.wall_s = time.monotonic() - started
+        result.stored_after = store_count()
+    return result
+
+
+def print_summary(result: CollectResult, db: Path, png: Path | None) -> None:
+    stored = result.stored_after - result.stored_before
+    print(f"\ncollected {len(result.grasps)} {result.food} grasps in {result.wall_s:.1f} s "
+          f"({result.cycles_per_s:.2f} cycles/s); {stored} new samples in {db}")
+    if result.faults:
+        print(f"recovered from {len(result.faults)} faults:")
+        for fault in result.faults:
+            print(f"  {fault}")
+    for line in text_histogram(result.grasps):
+        print("  " + line)
+    if png is not None and result.grasps:
+        print(f"histogram: {save_histogram(result.grasps, png, f'{result.food}: collected')}")
+
+
+def collect(food: str, samples: int, db: Path, seed: int = 0, speedup: float = 50.0,
+            workdir: Path | None = None, progress: bool = True) -> CollectResult:
+    from cellctl.launcher import Cell
+
+    from cellctl.sim.food import load_food
+
+    food_name = load_food(food).name
+    workdir = (workdir or Path.cwd()).resolve()
+    db = db.resolve()
+    env = cell_env(db, seed, speedup, workdir / "runs" / "state")
+    with SampleStore(db) as store, \
+            Cell(sim=True, food=food, env=env, only=COLLECT_PROCESSES, workdir=workdir,
+                 quiet=True) as cell:
+        session = CellSession(Bus(cell.url), sender="cellctl-collect")
+        return drive_collection(session, food_name, samples, lambda: store.count(food_name),
+                                progress=progress)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--food", default="coffee", help="built-in food name or a .toml path")
+    parser.add_argument("--samples", type=int, default=300)
+    parser.add_argument("--db", type=Path, default=Path("runs/samples.db"))
+    parser.add_argument("--seed", type=int, default=0, help="simulator seed")
+    parser.add_argument("--speedup", type=float, default=50.0,
+                        help="simulated motion runs this many times faster than real time")
+    parser.add_argument("--workdir", type=Path, default=None,
+                        help="where runs/ (logs, run file, state) goes (default: here)")
+    parser.add_argument("--histogram", type=Path, default=None,
+                        help="PNG of the grasp-mass histogram (default: next to the db)")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.samples <= 0:
+        print("cellctl collect: --samples must be positive", file=sys.stderr)
+        return 2
+    try:
+        result = collect(args.food, args.samples, args.db, args.seed, args.speedup, args.workdir,
+                         progress=not args.no_progress)
+    except SessionError as exc:
+        print(f"cellctl collect: {exc}", file=sys.stderr)
+        return 1
+    png = args.histogram or args.db.with_name(f"{result.food}_histogram.png")
+    print_summary(result, args.db, png)
+    return 0

@@ -1,0 +1,126 @@
+"""Calibration against the paper: random-grasp statistics, the oracle, and real aleatoric noise.
+
+Tolerances: the paper's figures (coffee 22 +- 5 g, rice 60 +- 15 g over 1000 grasps) come
+from one real run each; we accept the mean within +-10 % and the std within +-25 %, which
+also covers the seed-to-seed spread of shorter runs; the test uses 600 grasps to stay fast
+(`cellctl sim stats --grasps 1000` gives the full figures, see docs/simulation.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cellctl.sim.cell import SimCell
+from cellctl.sim.collect import Direction, random_point, run_random
+from cellctl.sim.food import load_food
+
+PAPER = {"coffee": (22.0, 5.0), "rice": (60.0, 15.0)}
+TARGET = {"coffee": 22.0, "rice": 60.0, "oatmeal": 20.0, "peanuts": 30.0}
+
+
+@pytest.fixture(scope="module")
+def rice_run():
+    cell = SimCell(load_food("rice"), seed=0)
+    return run_random(cell, 600, seed=0)
+
+
+@pytest.mark.parametrize("name", ["coffee", "rice"])
+def test_random_grasps_match_the_paper(name, rice_run):
+    result = rice_run if name == "rice" else run_random(SimCell(load_food(name), 0), 600, 0)
+    mean, std = PAPER[name]
+    assert abs(result.mass_g.mean() - mean) <= 0.10 * mean
+    assert abs(result.mass_g.std() - std) <= 0.25 * std
+
+
+@pytest.mark.parametrize("name", ["oatmeal", "peanuts"])
+def test_oatmeal_and_peanuts_plausible_for_the_paper_targets(name):
+    result = run_random(SimCell(load_food(name), seed=0), 200, seed=0)
+    target = TARGET[name]
+    m = result.mass_g
+    # the paper's target lies well inside the spread of random grasps
+    assert np.percentile(m, 20) < target < np.percentile(m, 80)
+    assert 0.1 < m.std() / m.mean() < 0.4
+
+
+@pytest.mark.parametrize("name", ["coffee", "rice", "oatmeal", "peanuts"])
+def test_oracle_hits_the_mean_target(name):
+    """A quick version of the evaluation's oracle row: closest expected mass on the paper's
+    45 x 20 grid, success judged by the scales (whole grams) at 10 % tolerance."""
+    cell = SimCell(load_food(name), seed=1)
+    run_random(cell, 20, seed=1)
+    rng = np.random.default_rng(1)
+    direction = Direction(cell)
+    target = TARGET[name]
+    g = cell.geometry
+    hits = []
+    t_s = 0.0
+    for _ in range(40):
+        pick = direction.select()
+        tray = cell.trays[pick]
+        m = g.edge_margin_mm
+        xs = tray.inner_x_mm + np.linspace(m, g.inner_length_mm - m, 45)
+        ys = tray.inner_y_mm + np.linspace(m, g.inner_width_mm - m, 20)
+        gx, gy = (a.ravel() for a in np.meshgrid(xs, ys))
+        expected, _ = cell.expected_mass(pick, gx, gy)
+        i = int(np.argmin(np.abs(expected - target)))
+        before = cell.scale_reading(pick, t_s + 10).displayed_g
+        z = float(cell.surface_height(pick, gx[i], gy[i])) - g.grasp_depth_mm
+        cell.grasp(float(gx[i]), float(gy[i]), z, sim_time_s=t_s + 11)
+        after = cell.scale_reading(pick, t_s + 20).displayed_g
+        cell.release(*random_point(cell, 1 - pick, rng), sim_time_s=t_s + 21)
+        hits.append(abs((before - after) - target) <= 0.1 * target)
+        t_s += 30.0
+    assert np.mean(hits) >= 0.9  # >= 0.95 in the 300-attempt measurement (docs/simulation.md)
+
+
+def test_noise_is_real_and_heteroscedastic(rice_run):
+    r = rice_run
+    resid = r.mass_g - r.expected_g
+    # even the perfect (noise-free) model cannot get to zero error
+    assert np.sqrt(np.mean(resid**2)) > 0.02 * r.mass_g.mean()
+    # ... and its error is larger where the true noise level is larger
+    q1, q3 = np.percentile(r.noise_std_g / r.expected_g, [25, 75])
+    rel = resid / r.expected_g
+    low = np.sqrt(np.mean(rel[r.noise_std_g / r.expected_g <= q1] ** 2))
+    high = np.sqrt(np.mean(rel[r.noise_std_g / r.expected_g >= q3] ** 2))
+    assert high > 1.4 * low
+    # most of the spread comes from the surface, not from noise
+    assert np.var(r.expected_g) > 0.85 * np.var(r.mass_g)
+
+
+def test_a_fitted_mass_model_keeps_an_error_that_varies_across_the_tray():
+    """A ridge regression on the visible height patch (15 x 15 samples, 10 mm apart,
+    relative to the grasp point) fitted on 300 rice grasps: held-out error stays well
+    above zero, and it is larger in the noisier half of the held-out grasps."""
+    cell = SimCell(load_food("rice"), seed=7)
+    rng = np.random.default_rng(7)
+    direction = Direction(cell)
+    offs = np.arange(-70, 71, 10.0)
+    ox, oy = (a.ravel() for a in np.meshgrid(offs, offs))
+    feats, mass, noise = [], [], []
+    for _ in range(400):
+        pick = direction.select()
+        x, y = random_point(cell, pick, rng)
+        t = cell.trays[pick]
+        px = np.clip(x + ox, t.inner_x_mm, t.inner_x_mm + t.length_mm)
+        py = np.clip(y + oy, t.inner_y_mm, t.inner_y_mm + t.width_mm)
+        patch = cell.surface_height(pick, px, py)
+        centre = float(cell.surface_height(pick, x, y))
+        feats.append(np.concatenate([patch - centre, [centre, 1.0]]))
+        out = cell.grasp(x, y, centre - 20.0)
+        mass.append(out.mass_g)
+        noise.append(out.noise_std_g)
+        cell.release(*random_point(cell, 1 - pick, rng))
+    a, m, s = np.array(feats), np.array(mass), np.array(noise)
+    tr, te = slice(0, 300), slice(300, 400)
+    w = np.linalg.solve(a[tr].T @ a[tr] + 1.0 * np.eye(a.shape[1]), a[tr].T @ m[tr])
+    err = m[te] - a[te] @ w
+    rmse = float(np.sqrt(np.mean(err**2)))
+    # it cannot beat the aleatoric noise floor, let alone reach zero error
+    assert rmse > 0.9 * float(np.sqrt(np.mean(s[te] ** 2))) > 1.0
+    # its error varies across the tray: larger where the surface makes outcomes noisier
+    noisy = s[te] >= np.percentile(s[te], 75)
+    quiet = s[te] <= np.percentile(s[te], 25)
+    print(f"ridge rmse {rmse:.2f} g, noisy {np.mean(np.abs(err[noisy])):.2f}, quiet {np.mean(np.abs(err[quiet])):.2f}")
+    assert np.mean(np.abs(err[noisy])) > np.mean(np.abs(err[quiet]))
