@@ -14,7 +14,6 @@ import torch
 
 from cellctl.vision.inputs import (
     InputNorm,
-    centre_shift,
     crop_patches,
     dense_tensor,
     pad_region,
@@ -31,6 +30,7 @@ from models.fcn import (
     centre_heights,
     dense_output_shape,
     frozen,
+    patch_height_inputs,
 )
 
 RND_DIM = 16
@@ -110,10 +110,10 @@ class ModelSet:
             x = patch_tensor(r, h, self.norm)
             xr = patch_tensor(r, h, self.rnd_norm)
             feat = self.mass.features(x)
-            blocks = _blocks(x) if self.dense_capable else None
-            mass = self.mass.head(feat, blocks).flatten(1)[:, 0]
-            ee = self.ee.forward_features(feat, blocks)[:, 0]
-            ee_oof = self.ee_oof.forward_features(feat, blocks)[:, 0]
+            blocks, centre = patch_height_inputs(x) if self.dense_capable else (None, None)
+            mass = self.mass.head(feat, blocks, centre).flatten(1)[:, 0]
+            ee = self.ee.forward_features(feat, blocks, centre)[:, 0]
+            ee_oof = self.ee_oof.forward_features(feat, blocks, centre)[:, 0]
             rnd = ((self.rnd_predictor(xr) - self.rnd_target(xr)) ** 2).mean(1)
             parts.append(torch.stack([mass, ee, ee_oof, rnd], 1).double().numpy())
         out = np.concatenate(parts) if parts else np.zeros((0, 4))
@@ -165,12 +165,11 @@ class ModelSet:
         feat = self.mass.features(x, dense=True)
         hc = x[:, 3:4]
         blocks = block_means(hc)
-        centre = centre_heights(hc, rows, cols) + centre_shift(self.norm)
+        centre = centre_heights(hc, rows, cols)
         mass = self.mass.head(feat, blocks, centre, dense=True)[:, :, :rows, :cols]
         ee = self.ee.dense_features(feat, blocks, centre, rows, cols)
         ee_oof = self.ee_oof.dense_features(feat, blocks, centre, rows, cols)
-        shift = centre_shift(self.rnd_norm)
-        rnd = ((self.rnd_predictor.dense(xr, shift) - self.rnd_target.dense(xr, shift)) ** 2)
+        rnd = (self.rnd_predictor.dense(xr) - self.rnd_target.dense(xr)) ** 2
         rnd = rnd.mean(1, keepdim=True)
         return torch.cat([mass, ee, ee_oof, rnd], 1)[0].double().numpy()
 
@@ -178,10 +177,6 @@ class ModelSet:
         return Scores(mass=raw[:, 0] * self.mass_std + self.mass_mean,
                       ee=raw[:, 1] * self.mass_std, ee_oof=raw[:, 2] * self.mass_std,
                       rnd=raw[:, 3].copy())
-
-
-def _blocks(x: torch.Tensor) -> torch.Tensor:
-    return block_means(x[:, 3:4])
 
 
 def _concat(parts: list[Scores]) -> Scores:

@@ -58,6 +58,10 @@ class NetConfig:
     # block-mean route; dense path exact). "colormap": RGB + the pseudo-coloured relative
     # height as 3 more channels (the paper's input); per-patch only, no dense path.
     height_mode: str = "relative"
+    # The food's own height at the grasp point (above the tray floor) as one more input of the
+    # head. The paper's relative heights cannot see the floor; a tray that empties makes
+    # shallow grasps whose fingers stop on it (see docs/models.md). False: the paper exactly.
+    absolute_centre: bool = True
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -140,22 +144,29 @@ class Head(nn.Module):
         self.relative = cfg.height_mode == "relative"
         self.conv_f = nn.Conv2d(cfg.c3, cfg.hidden, 4)
         self.conv_h = nn.Conv2d(1, cfg.hidden, BLOCKS, bias=False) if self.relative else None
+        self.w_abs = (nn.Parameter(torch.zeros(1, cfg.hidden, 1, 1))
+                      if self.relative and cfg.absolute_centre else None)
         self.drop = nn.Dropout(cfg.dropout)
         self.fc = nn.Conv2d(cfg.hidden, cfg.hidden, 1)
         self.out = nn.Conv2d(cfg.hidden, cfg.out_dim, 1)
 
     def forward(self, feat: torch.Tensor, blocks: torch.Tensor | None,
                 centre: torch.Tensor | None = None, dense: bool = False) -> torch.Tensor:
+        """blocks: block means of the (whitened, absolute) height; centre: the height at each
+        output's own grasp point (N x 1 x 1 x 1 per patch, N x 1 x H' x W' dense)."""
         if dense:
             z = F.conv2d(feat, self.conv_f.weight, self.conv_f.bias, dilation=2)
         else:
             z = self.conv_f(feat)
         if self.conv_h is not None:
-            assert blocks is not None
+            assert blocks is not None and centre is not None
+            # conv(b - h_c) = conv(b) - h_c * sum(w): relative heights, exactly, on both paths
             zh = self.conv_h(blocks)
-            if dense:
-                assert centre is not None  # N x 1 x H' x W': each output's own centre height
-                zh = zh - centre * self.conv_h.weight.sum(dim=(1, 2, 3)).view(1, -1, 1, 1)
+            rows, cols = zh.shape[2], zh.shape[3]
+            c = centre[:, :, :rows, :cols]
+            zh = zh - c * self.conv_h.weight.sum(dim=(1, 2, 3)).view(1, -1, 1, 1)
+            if self.w_abs is not None:
+                zh = zh + c * self.w_abs
             rows, cols = min(z.shape[2], zh.shape[2]), min(z.shape[3], zh.shape[3])
             z = z[:, :, :rows, :cols] + zh[:, :, :rows, :cols]
         z = self.drop(F.relu(z))
@@ -186,6 +197,12 @@ def block_means(height: torch.Tensor) -> torch.Tensor:
     return F.avg_pool2d(height, LATTICE_PX, stride=LATTICE_PX)
 
 
+def patch_height_inputs(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Block means (N x 1 x 15 x 15) and grasp-point height (N x 1 x 1 x 1) of patches."""
+    h = x[:, 3:4]
+    return block_means(h), h[:, :, CENTRE_PX:CENTRE_PX + 1, CENTRE_PX:CENTRE_PX + 1]
+
+
 def centre_heights(height: torch.Tensor, rows: int, cols: int) -> torch.Tensor:
     """The centre height of the candidate behind each dense output (i, j)."""
     c = height[:, :, CENTRE_PX::LATTICE_PX, CENTRE_PX::LATTICE_PX]
@@ -210,27 +227,26 @@ class FCNet(nn.Module):
         return self.stem(x, dense=dense)
 
     def forward(self, x: torch.Tensor, codes: torch.Tensor | None = None) -> torch.Tensor:
-        """Patch path: N x C x 150 x 150 (height relative to the centre) -> N x out_dim.
+        """Patch path: N x C x 150 x 150 -> N x out_dim.
 
-        codes: optional per-patch flip codes (augmentation), equal to flipping x itself.
+        The height channel is the whitened absolute height; the network makes it relative
+        to the patch centre itself (the same computation as the dense path).
+        codes: optional per-patch flip codes (augmentation), equal to flipping x about its
+        grasp point (whose height, the centre, a flip does not change).
         """
-        blocks = block_means(x[:, 3:4]) if self.head.relative else None
+        blocks, centre = patch_height_inputs(x) if self.head.relative else (None, None)
         if blocks is not None and codes is not None:
             blocks = flip_by_codes(blocks, codes)
-        return self.head(self.stem(x, codes=codes), blocks).flatten(1)
+        return self.head(self.stem(x, codes=codes), blocks, centre).flatten(1)
 
-    def dense(self, x: torch.Tensor, centre_shift: float = 0.0) -> torch.Tensor:
-        """Dense path: 1 x C x H x W (absolute height) -> 1 x out_dim x H' x W'.
-
-        centre_shift: added to the centre pixel's height channel before it is subtracted
-        (inputs.centre_shift: the patch path whitens h - h_c, the dense one h).
-        """
+    def dense(self, x: torch.Tensor) -> torch.Tensor:
+        """Dense path: 1 x C x H x W (whitened absolute height) -> 1 x out_dim x H' x W'."""
         if not self.head.relative:
             raise ValueError("a colormap-input network has no dense path; score per patch")
         rows, cols = dense_output_shape(x.shape[2], x.shape[3])
         height = x[:, 3:4]
         out = self.head(self.stem(x, dense=True), block_means(height),
-                        centre_heights(height, rows, cols) + centre_shift, dense=True)
+                        centre_heights(height, rows, cols), dense=True)
         return out[:, :, :rows, :cols]
 
 
@@ -246,8 +262,9 @@ class ErrorHead(nn.Module):
         super().__init__()
         self.head = Head(NetConfig(**{**cfg.to_dict(), "out_dim": 1}))
 
-    def forward_features(self, feat: torch.Tensor, blocks: torch.Tensor | None) -> torch.Tensor:
-        return F.softplus(self.head(feat, blocks)).flatten(1)
+    def forward_features(self, feat: torch.Tensor, blocks: torch.Tensor | None,
+                         centre: torch.Tensor | None) -> torch.Tensor:
+        return F.softplus(self.head(feat, blocks, centre)).flatten(1)
 
     def dense_features(self, feat: torch.Tensor, blocks: torch.Tensor,
                        centre: torch.Tensor, rows: int, cols: int) -> torch.Tensor:

@@ -53,6 +53,17 @@ def wait_for_port(port: int, timeout_s: float = 15.0) -> None:
     raise TimeoutError(f"LCM TCP hub did not listen on 127.0.0.1:{port} within {timeout_s} s")
 
 
+def _die_with_parent() -> None:
+    """In the hub child before exec: SIGTERM when the process that started it dies, even
+    by SIGKILL, so a killed test or launcher leaves no hub behind (Linux prctl)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 class Hub:
     """A TCP hub child process; use as a context manager."""
 
@@ -68,7 +79,7 @@ class Hub:
         cmd = [java_binary(), "-Xmx256m", "-cp", str(lcm_jar()), "lcm.lcm.TCPService",
                str(self.port)]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                     start_new_session=True)
+                                     start_new_session=True, preexec_fn=_die_with_parent)
         wait_for_port(self.port)
         log.info("LCM TCP hub listening on %s", self.url)
         return self

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cellctl.vision.fill import MIN_FILL_GAIN
+
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONTROLLER = CONFIG_DIR / "controller.toml"
 DEFAULT_CELL = CONFIG_DIR / "cell.toml"
@@ -230,6 +232,7 @@ class FillSettings:
     max_captures: int = 5
     max_inpaint_fraction: float = 0.05
     inpaint_radius_px: int = 3
+    min_fill_gain: float = MIN_FILL_GAIN
 
 
 @dataclass(frozen=True)
@@ -255,7 +258,7 @@ class ControllerConfig:
     min_markers: int = 3
     switch_below_g: float = 200.0
     stable_readings: int = 2
-    settle_min_s: float = 0.5
+    settle_min_s: float = 0.2
     spill_threshold_g: float = 3.0
     gripper_close_current_ma: float = 120.0
     min_grasp_z_mm: float = 3.0
@@ -296,7 +299,8 @@ def parse_controller(data: dict[str, Any], source: str = "controller.toml") -> C
                          for name in Retries.__dataclass_fields__})
     fill = FillSettings(f.integer("max_captures", 5, low=1, high=50),
                         f.number("max_inpaint_fraction", 0.05, low=0.0, high=1.0),
-                        f.integer("inpaint_radius_px", 3, low=1, high=50))
+                        f.integer("inpaint_radius_px", 3, low=1, high=50),
+                        f.number("min_fill_gain", MIN_FILL_GAIN, low=0.0, high=1.0))
     workspace = Workspace(**{name: motion.number(name, getattr(dw, name))
                              for name in Workspace.__dataclass_fields__})
     for axis in "xyz":

@@ -79,6 +79,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="random grasps collected per food and seed (default 1300)")
     parser.add_argument("--train-pool", type=int, default=1000,
                         help="of which the first N are the training pool (default 1000)")
+    parser.add_argument("--switch-below-g", type=float, default=None,
+                        help="switch direction when the pick tray holds less (g); default "
+                             "30 %% of the food in the cell")
     parser.add_argument("--report", type=Path, default=None,
                         help="write plots and Markdown tables (ours / the paper's) here")
     parser.add_argument("--no-ci", action="store_true", help="print rates without intervals")
@@ -94,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = EvalConfig(foods=args.food, sizes=args.sizes, methods=args.methods,
                          attempts=args.attempts, seeds=args.seeds, first_seed=args.first_seed,
                          collect_n=args.collect, train_n=args.train_pool, targets=args.targets,
-                         workdir=args.workdir, progress=not args.no_progress)
+                         workdir=args.workdir, progress=not args.no_progress,
+                         switch_below_g=args.switch_below_g)
     except ValueError as exc:
         log.error("cannot evaluate: %s", exc)
         return 2

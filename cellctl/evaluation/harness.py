@@ -19,7 +19,7 @@ import math
 import pickle
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +55,11 @@ class EvalConfig:
     train_options: dict[str, Any] = field(default_factory=dict)
     progress: bool = True
     attempts_by_method: dict[str, int] = field(default_factory=dict)   # overrides `attempts`
+    # Switch direction when the pick tray holds less than this (g). None: SWITCH_FRACTION of
+    # the food in the cell. The controller.toml default (200 g) never triggers on the
+    # simulated 2600 g fill: the last ~200 g lie too thin (< min_grasp_z) to be grasped, so
+    # the cell would grasp nothing for ever (measured: 0.0 g per grasp after ~250 cycles).
+    switch_below_g: float | None = None
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.methods if m not in ALL_METHODS]
@@ -106,6 +111,23 @@ def _plant_seed(seed: int) -> int:
     return 1000 + seed
 
 
+SWITCH_FRACTION = 0.3   # as the plant's own calibration (cellctl.sim.collect) assumes
+
+
+def make_cell(sim, seed: int, switch_below_g: float | None) -> FastCell:
+    """The fast-path cell with the controller's settings (controller.toml), except the
+    direction-switch threshold, which is scaled to the food in the cell."""
+    from cellctl.evaluation import controller_api
+
+    settings = controller_api.load_settings()
+    total = float(sim.tray_mass_g(0) + sim.tray_mass_g(1))
+    threshold = SWITCH_FRACTION * total if switch_below_g is None else float(switch_below_g)
+    settings = replace(settings, switch_below_g=threshold)
+    log.info("switching direction when the pick tray holds less than %.0f g (of %.0f g)",
+             threshold, total)
+    return FastCell(sim, seed=seed, settings=settings)
+
+
 # --------------------------------------------------------------------- collection
 
 def food_key(spec: str) -> str:
@@ -114,12 +136,14 @@ def food_key(spec: str) -> str:
 
 
 def collect(food: str, seed: int, layout: RunLayout, n: int, progress: bool = True,
-            sim_factory: Callable = make_sim, spec: str | None = None) -> Collection:
+            sim_factory: Callable = make_sim, spec: str | None = None,
+            switch_below_g: float | None = None) -> Collection:
     """n random-grasp cycles on the fast path, each stored as a sample; reused when done."""
     summary_path = layout.collection_summary(food, seed)
     summary = read_json(summary_path)
     state_path = layout.plant_state(food, seed)
-    if summary and summary.get("n") == n and state_path.exists():
+    if (summary and summary.get("n") == n and summary.get("switch_below_g") == switch_below_g
+            and state_path.exists()):
         return Collection(food, seed, np.array(summary["masses_g"], float),
                           np.array(summary["true_g"], float), float(summary["wall_s"]),
                           np.array(summary["spill"], bool))
@@ -128,7 +152,7 @@ def collect(food: str, seed: int, layout: RunLayout, n: int, progress: bool = Tr
 
     t0 = time.perf_counter()
     sim = sim_factory(spec or food, _plant_seed(seed))
-    cell = FastCell(sim, seed=_plant_seed(seed))
+    cell = make_cell(sim, _plant_seed(seed), switch_below_g)
     run_id = f"eval-{food}-seed{seed}"
     masses, true, spill = [], [], []
     with SampleStore(layout.samples_db(food, seed)) as store:
@@ -156,7 +180,8 @@ def collect(food: str, seed: int, layout: RunLayout, n: int, progress: bool = Tr
     tmp.replace(state_path)
     wall = time.perf_counter() - t0
     atomic_write_json(summary_path, {"food": food, "seed": seed, "n": n, "masses_g": masses,
-                                     "true_g": true, "spill": spill, "wall_s": wall})
+                                     "true_g": true, "spill": spill, "wall_s": wall,
+                                     "switch_below_g": switch_below_g})
     log.info("collected %d grasps of %s (seed %d) in %.0f s: %.1f ± %.1f g by the scales",
              n, food, seed, wall, np.mean(masses), np.std(masses, ddof=1))
     return Collection(food, seed, np.array(masses, float), np.array(true, float), wall,
@@ -239,7 +264,8 @@ class Evaluation:
         return fingerprint({"v": HARNESS_VERSION, "food": food, "seed": seed, "method": method,
                             "size": size, "target": asdict(target),
                             "attempts": c.attempts_for(method),
-                            "collect_n": c.collect_n, "bundle": bundle_version})
+                            "collect_n": c.collect_n, "switch": c.switch_below_g,
+                            "bundle": bundle_version})
 
     def _cell(self, food: str, seed: int, method: str, size: int, t_index: int, target: Target,
               planner=None, bundle_version: str = "") -> CellResult:
@@ -264,7 +290,8 @@ class Evaluation:
         food = food_key(spec)
         t0 = time.perf_counter()
         collections = [collect(food, s, self.layout, cfg.collect_n, cfg.progress,
-                               self.sim_factory, spec) for s in cfg.seed_list]
+                               self.sim_factory, spec, cfg.switch_below_g)
+                       for s in cfg.seed_list]
         self.timings[f"{food}.collect_s"] = time.perf_counter() - t0
         targets = food_targets(cfg, food, collections)
         log.info("%s targets: %s", food, ", ".join(f"{t.label} {t.grams:g} g" for t in targets))

@@ -13,8 +13,8 @@ from cellctl.evaluation.table import format_markdown
 
 def write_report(records: list[dict[str, Any]], meta: dict[str, Any], out_dir: Path,
                  command: str = "") -> Path:
-    """Write per food: success-vs-size plot, mass histogram; and `tables.md` with every
-    food's table (ours [95 % CI] / the paper's). Returns the tables file."""
+    """Write per food: success-vs-size plot, mass histogram; and `tables_<foods>.md` with
+    every food's table (ours [95 % CI] / the paper's). Returns the tables file."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     parts = []
@@ -36,6 +36,7 @@ def write_report(records: list[dict[str, Any]], meta: dict[str, Any], out_dir: P
         lines.append(format_markdown(records, food))
         lines.append(f"![{food} success vs size]({plot.name})\n")
         parts.append("\n".join(lines))
-    tables = out_dir / "tables.md"
+    foods = list(dict.fromkeys(r["food"] for r in records))
+    tables = out_dir / f"tables_{'_'.join(foods)}.md"
     tables.write_text("\n".join(parts))
     return tables

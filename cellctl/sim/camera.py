@@ -65,17 +65,20 @@ class _TrayView:
             n /= n.std() + 1e-6
             fine = rng.standard_normal((h, w)).astype(np.float32) * 0.04
             layers.append(1.0 + food.colour_variation * np.tanh(n) * 0.8 + fine)
-        self.tex0, self.tex1 = layers
+        self.tex0 = layers[0]
+        self.dtex = layers[1] - layers[0]
         self.period = 2.0 * food.particle_size_mm
         # distance to the nearest inner wall (mm), for wall shading
         jj = np.arange(w, dtype=np.float32)[None, :] * mpp
-        ii = np.arange(h, dtype=np.float32)[:, None] * mpp
-        dist = np.minimum(np.minimum(jj, w * mpp - jj), np.minimum(ii, h * mpp - ii))
-        self.wall_shade = np.exp(-dist / 25.0).astype(np.float32)
+        cx = (np.arange(tray.cols) + 0.5) * tray.cell_x_mm
+        cy = (np.arange(tray.rows) + 0.5) * tray.cell_y_mm
+        cdist = np.minimum(np.minimum(cx[None, :], tray.length_mm - cx[None, :]),
+                           np.minimum(cy[:, None], tray.width_mm - cy[:, None]))
+        self.wall_cells = np.exp(-cdist / 25.0).astype(np.float32)
         self.x_mm = jj  # for the occlusion band along the left wall
 
     def warp(self, field: np.ndarray) -> np.ndarray:
-        return cv2.warpAffine(field.astype(np.float32), self.affine, self.size,
+        return cv2.warpAffine(field, self.affine, self.size,
                               flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                               borderMode=cv2.BORDER_REPLICATE)
 
@@ -89,7 +92,8 @@ class Camera:
         self.views = [_TrayView(geometry, t, food, setup) for t in trays]
         self.colour = np.array(food.colour_rgb, dtype=np.float32)
         self.rgb0, self.depth0 = self._background(setup)
-        self._noise = (setup.standard_normal(1 << 16) * DEPTH_NOISE_MM).astype(np.float32)
+        n_px = max(v.size[0] * v.size[1] for v in self.views)
+        self._noise = (setup.standard_normal(2 * n_px + 1) * DEPTH_NOISE_MM).astype(np.float32)
 
     def _px(self, x_mm: float, y_mm: float) -> tuple[int, int]:
         g = self.g
@@ -140,28 +144,29 @@ class Camera:
         for view in self.views:
             t = view.tray
             hf = t.h.astype(np.float32)
+            # everything that varies smoothly is computed on the 2 mm grid and interpolated
+            # to pixels in one 4-channel warp: height, shading, texture blend, hole chance
             gy, gx = np.gradient(hf, t.cell_y_mm, t.cell_x_mm)
-            inv = 1.0 / np.sqrt(gx * gx + gy * gy + 1.0)
-            lam = 0.35 + 0.75 * np.maximum((-gx * LIGHT[0] - gy * LIGHT[1] + LIGHT[2]) * inv, 0)
-            slope = np.sqrt(gx * gx + gy * gy) / tan
-            height = view.warp(hf)
-            shade = view.warp(lam)
-            w = 0.5 + 0.5 * np.sin(height * (2.0 * np.pi / view.period))
-            tex = view.tex0 + w * (view.tex1 - view.tex0)
-            occl = 1.0 - 0.35 * view.wall_shade * (1.0 - height / g.depth_mm)
-            inten = shade * tex * occl
+            g2 = gx * gx + gy * gy
+            lam = 0.35 + 0.75 * np.maximum((LIGHT[2] - gx * LIGHT[0] - gy * LIGHT[1])
+                                           / np.sqrt(g2 + 1.0), 0.0)
+            occl = 1.0 - 0.35 * view.wall_cells * (1.0 - hf / g.depth_mm)
+            blend = 0.5 + 0.5 * np.sin(hf * (2.0 * np.pi / view.period))
+            p_hole = np.clip((np.sqrt(g2) / tan - 0.8) / 0.25, 0.0, 1.0) * 0.5
+            hole = (rng.random(hf.shape, dtype=np.float32) < p_hole).astype(np.float32)
+            stack = cv2.merge([hf, (lam * occl).astype(np.float32), blend.astype(np.float32),
+                               hole])
+            px = view.warp(stack)
+            height, shade, w, holes = (px[:, :, c] for c in range(4))
+            inten = shade * (view.tex0 + w * view.dtex)
             box = (slice(view.v0, view.v1), slice(view.u0, view.u1))
-            rgb[box] = np.clip(inten[:, :, None] * self.colour, 0, 255).astype(np.uint8)
+            rgb[box] = cv2.merge([cv2.convertScaleAbs(inten, alpha=float(c))
+                                  for c in self.colour])
             # depth with the holes of a stereo camera
             d = g.camera_z_mm - height
-            k = int(rng.integers(0, self._noise.size - d.size)) if d.size < self._noise.size \
-                else 0
-            n = self._noise[k : k + d.size]
-            if n.size == d.size:
-                d += n.reshape(d.shape)
-            p_hole = np.clip((slope - 0.8) / 0.25, 0.0, 1.0) * 0.5
-            hole = rng.random(slope.shape, dtype=np.float32) < p_hole
-            mask = view.warp(hole.astype(np.float32)) > 0.5
+            k = int(rng.integers(0, self._noise.size - d.size))
+            d += self._noise[k : k + d.size].reshape(d.shape)
+            mask = holes > 0.5
             n_spots = int(rng.poisson(3 + 30 * self.food.specular))
             spots = np.zeros(d.shape, dtype=np.uint8)
             su = rng.integers(0, d.shape[1], n_spots)
@@ -169,12 +174,14 @@ class Camera:
             sr = rng.integers(2, 6, n_spots)
             for u, v, r in zip(su, sv, sr, strict=True):
                 cv2.circle(spots, (int(u), int(v)), int(r), 1, thickness=-1)
-            mask |= spots.astype(bool)
-            band = (1.0 - height / g.depth_mm) * 9.0 * rng.uniform(0.5, 1.0)
-            mask |= view.x_mm < band
+            mask |= spots.view(bool)
+            # occlusion band along the left inner wall, wider where the food is low
+            edge = slice(0, 12)
+            band = (1.0 - height[:, edge] / g.depth_mm) * 9.0 * rng.uniform(0.5, 1.0)
+            mask[:, edge] |= view.x_mm[:, edge] < band
             drop = rng.integers(0, d.size, d.size // 800)
             mask.flat[drop] = True
-            d[mask] = np.nan
+            np.copyto(d, np.float32(np.nan), where=mask)
             depth[box] = d
         return Frame(rgb=rgb, depth_mm=depth, mm_per_px=g.mm_per_px,
                      origin_x_mm=g.origin_x_mm, origin_y_mm=g.origin_y_mm,

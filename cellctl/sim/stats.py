@@ -7,11 +7,10 @@ import json
 import logging
 import sys
 
-import numpy as np
-
 from cellctl.sim.cell import SimCell
 from cellctl.sim.collect import run_random
 from cellctl.sim.food import FoodProfileError, load_food
+from cellctl.sim.oracle import success, trial
 
 log = logging.getLogger(__name__)
 
@@ -21,14 +20,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--grasps", type=int, default=1000, help="random grasps to make")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", metavar="FILE", help="write the statistics as JSON here")
+    parser.add_argument("--oracle", type=int, default=0, metavar="N",
+                        help="also try N oracle and N oracle-u grasps at the mean target")
 
 
-def grasp_stats(food_name: str, grasps: int, seed: int = 0, progress: bool = False) -> dict:
+def grasp_stats(food_name: str, grasps: int, seed: int = 0, progress: bool = False,
+                oracle_attempts: int = 0) -> dict:
     food = load_food(food_name)
     cell = SimCell(food, seed=seed)
     result = run_random(cell, grasps, seed=seed, progress=progress)
     m = result.mass_g
-    return {
+    extra: dict = {}
+    if oracle_attempts > 0:
+        target = float(round(m.mean()))
+        for rule in ("oracle", "oracle-u"):
+            got = trial(cell, rule, target, oracle_attempts, seed, progress)
+            extra[rule] = {"target_g": target, "attempts": oracle_attempts,
+                           "success_5": success(got, target, 0.05),
+                           "success_10": success(got, target, 0.10)}
+    return extra | {
         "food": food.name,
         "grasps": int(grasps),
         "mean_g": float(m.mean()),
@@ -45,13 +55,19 @@ def run(args: argparse.Namespace) -> int:
         print("cellctl sim stats: --grasps must be at least 1", file=sys.stderr)
         return 2
     try:
-        stats = grasp_stats(args.food, args.grasps, args.seed, progress=sys.stderr.isatty())
+        stats = grasp_stats(args.food, args.grasps, args.seed, progress=sys.stderr.isatty(),
+                            oracle_attempts=args.oracle)
     except FoodProfileError as exc:
         print(f"cellctl sim stats: {exc}", file=sys.stderr)
         return 2
     print(f"{stats['food']}: {stats['grasps']} random grasps, "
           f"mean {stats['mean_g']:.1f} g, std {stats['std_g']:.1f} g "
           f"(range {stats['min_g']:.1f} .. {stats['max_g']:.1f} g)")
+    for rule in ("oracle", "oracle-u"):
+        if rule in stats:
+            r = stats[rule]
+            print(f"  {rule:8s} at {r['target_g']:g} g: success {r['success_5']:.2f} at 5 %, "
+                  f"{r['success_10']:.2f} at 10 % ({r['attempts']} attempts, by the scales)")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(stats, fh, indent=2)

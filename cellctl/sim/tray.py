@@ -180,4 +180,7 @@ def pour(tray: Tray, mass_g: float, piles: int, rng: np.random.Generator) -> Non
     h = shape(hi)
     total = h.sum() * tray.cell_area_mm2
     # the bisection leaves < 1e-6 of the volume: scale it away (slopes change by as little)
-    tray.h[:] = h * (vol / total) if total > 0 else vol / (tray.rows * tray.cols * tray.cell_area_mm2)
+    if total > 0:
+        tray.h[:] = h * (vol / total)
+    else:
+        tray.h[:] = vol / (tray.rows * tray.cols * tray.cell_area_mm2)

@@ -25,8 +25,8 @@ from models.fcn import (
     ErrorHead,
     FCNet,
     NetConfig,
-    block_means,
     flip_by_codes,
+    patch_height_inputs,
     random_codes,
 )
 
@@ -80,29 +80,31 @@ def _train_mass(net: FCNet, x: torch.Tensor, y: torch.Tensor, tr: np.ndarray, va
     return fit(net, train_loss, val_loss, len(tr), opts, rng, name, progress)
 
 
-def _flipped_features(models: ModelSet,
-                      x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Frozen mass-stem features and block means of every patch under the 4 flip codes."""
+def _flipped_features(models: ModelSet, x: torch.Tensor) -> tuple:
+    """Frozen mass-stem features and block means of every patch under the 4 flip codes, and
+    the grasp-point heights (a flip does not change them)."""
     feats, blocks = [], []
-    base = block_means(x[:, 3:4]) if models.dense_capable else None
+    base, centre = patch_height_inputs(x) if models.dense_capable else (None, None)
     for code in range(4):
         def stem(b: torch.Tensor, code: int = code) -> torch.Tensor:
             return models.mass.stem(b, codes=torch.full((len(b),), code, dtype=torch.long))
         feats.append(batched(stem, x))
         if base is not None:
             blocks.append(flip_by_codes(base, torch.full((len(x),), code, dtype=torch.long)))
-    return torch.stack(feats), (torch.stack(blocks) if base is not None else None)
+    return torch.stack(feats), (torch.stack(blocks) if base is not None else None), centre
 
 
 def _train_error_head(head: ErrorHead, feats: torch.Tensor, blocks: torch.Tensor | None,
-                      target: torch.Tensor, tr: np.ndarray, va: np.ndarray, opts: FitOptions,
-                      rng: np.random.Generator, name: str, progress: bool) -> Curve:
+                      centre: torch.Tensor | None, target: torch.Tensor, tr: np.ndarray,
+                      va: np.ndarray, opts: FitOptions, rng: np.random.Generator, name: str,
+                      progress: bool) -> Curve:
     """feats: 4 flips x N x C x 4 x 4 (frozen mass stem); target: N normalised |residuals|."""
     def run(flip: np.ndarray, idx: np.ndarray) -> torch.Tensor:
         flip_t, idx_t = torch.from_numpy(flip), torch.from_numpy(idx)
         f = feats[flip_t, idx_t]
         b = blocks[flip_t, idx_t] if blocks is not None else None
-        return head.forward_features(f, b)[:, 0]
+        c = centre[idx_t] if centre is not None else None
+        return head.forward_features(f, b, c)[:, 0]
 
     def train_loss(idx: np.ndarray) -> torch.Tensor:
         rows = tr[idx]
@@ -183,10 +185,10 @@ def train_models(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray,
             resid_oof[fold] = (fold_net(x[fold])[:, 0] - y[fold]).abs()
 
     with torch.no_grad():
-        feats, blocks = _flipped_features(models, x)
-    curves.append(_train_error_head(models.ee, feats, blocks, resid_in, tr, va, cfg.head_fit,
-                                    rng, "ee", cfg.progress))
-    curves.append(_train_error_head(models.ee_oof, feats, blocks, resid_oof, tr, va,
+        feats, blocks, centre = _flipped_features(models, x)
+    curves.append(_train_error_head(models.ee, feats, blocks, centre, resid_in, tr, va,
+                                    cfg.head_fit, rng, "ee", cfg.progress))
+    curves.append(_train_error_head(models.ee_oof, feats, blocks, centre, resid_oof, tr, va,
                                     cfg.head_fit, rng, "ee-oof", cfg.progress))
     curves.append(_train_rnd(models, _rnd_inputs(x), tr, va, cfg.rnd_fit, rng, cfg.progress))
     models.eval()

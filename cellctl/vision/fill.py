@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+MIN_FILL_GAIN = 0.25  # another capture is worth it while the last one filled this share
+
 
 class DepthAverager:
     """Running mean of the valid (finite) depth values of each pixel over captures."""
@@ -52,8 +54,16 @@ class DepthAverager:
     @property
     def improving(self) -> bool:
         """True when the last capture filled some holes (so another may fill more)."""
+        return self.gaining(0.0)
+
+    def gaining(self, min_gain: float) -> bool:
+        """True when the last capture filled more than min_gain of the holes left before it.
+
+        Holes that stay from capture to capture (shadows, steep slopes) are not filled by
+        averaging; once captures stop paying off, inpainting has to do the rest.
+        """
         h = self.hole_history
-        return len(h) < 2 or h[-1] < h[-2]
+        return len(h) < 2 or (h[-1] < h[-2] and h[-1] <= (1.0 - min_gain) * h[-2])
 
     def mean(self) -> np.ndarray:
         if self._sum is None or self._count is None:
@@ -112,7 +122,8 @@ def finish_fill(averager: DepthAverager, max_inpaint_fraction: float,
 
 
 def fill_depth(captures: Sequence[np.ndarray], max_captures: int = 5,
-               max_inpaint_fraction: float = 0.05, radius_px: int = 3) -> FillResult:
+               max_inpaint_fraction: float = 0.05, radius_px: int = 3,
+               min_gain: float = MIN_FILL_GAIN) -> FillResult:
     """The controller's FILL decision on captures already taken, for in-process callers.
 
     Captures are averaged in order until no hole is left, a capture fills no further
@@ -123,11 +134,13 @@ def fill_depth(captures: Sequence[np.ndarray], max_captures: int = 5,
     averager = DepthAverager()
     for depth in captures[:max_captures]:
         averager.add(depth)
-        if averager.holes == 0 or not averager.improving:
+        if not needs_another_capture(averager, max_captures, min_gain):
             break
     return finish_fill(averager, max_inpaint_fraction, radius_px)
 
 
-def needs_another_capture(averager: DepthAverager, max_captures: int) -> bool:
+def needs_another_capture(averager: DepthAverager, max_captures: int,
+                          min_gain: float = MIN_FILL_GAIN) -> bool:
     """FILL asks for another capture while holes remain, captures help, and tries are left."""
-    return averager.holes > 0 and averager.improving and averager.captures < max_captures
+    return (averager.holes > 0 and averager.gaining(min_gain)
+            and averager.captures < max_captures)

@@ -38,8 +38,8 @@ class InputNorm:
 
     rgb_mean: list[float] = field(default_factory=lambda: [0.5, 0.5, 0.5])
     rgb_std: list[float] = field(default_factory=lambda: [0.25, 0.25, 0.25])
-    height_mean: float = 0.0      # mean relative height (mm) of the training patches
-    height_std: float = 10.0      # its spread (mm)
+    height_mean: float = 0.0      # mean surface height (mm) of the training patches
+    height_std: float = 10.0      # spread of their heights relative to the centre (mm)
     clip: float | None = None     # RND: clip whitened colours to +-clip
     height_mode: str = "relative"
 
@@ -59,7 +59,7 @@ class InputNorm:
         rel = relative_height(height).astype(np.float64)
         return cls(rgb_mean=[float(m) for m in pix.mean(0)],
                    rgb_std=[float(max(s, 1e-3)) for s in pix.std(0)],
-                   height_mean=float(rel.mean()), height_std=float(max(rel.std(), 1.0)),
+                   height_mean=float(np.mean(height)), height_std=float(max(rel.std(), 1.0)),
                    clip=clip, height_mode=height_mode)
 
     def rgb_lut(self) -> np.ndarray:
@@ -146,22 +146,28 @@ def flip_augment(rgb: np.ndarray, height: np.ndarray,
 
 
 def patch_tensor(rgb: np.ndarray, height: np.ndarray, norm: InputNorm) -> torch.Tensor:
-    """Patches (N x 150 x 150 x 3 uint8, N x 150 x 150 absolute mm) -> N x C x 150 x 150."""
-    rel = relative_height(height)
+    """Patches (N x 150 x 150 x 3 uint8, N x 150 x 150 absolute mm) -> N x C x 150 x 150.
+
+    relative: the height channel is the whitened *absolute* height, exactly as in the dense
+    transform; the network subtracts the centre itself (models/fcn.py). colormap: the
+    paper's pseudo-coloured relative height as three channels.
+    """
     colours = norm.rgb_channels(rgb)
     if norm.height_mode == "colormap":
+        rel = relative_height(height)
         extra = norm.rgb_channels(np.stack([colorize(r) for r in rel])) if len(rel) else \
             np.zeros((0, 3) + rel.shape[1:], np.float32)
     else:
-        extra = ((rel - norm.height_mean) / norm.height_std)[:, None].astype(np.float32)
+        extra = ((np.asarray(height, np.float32) - np.float32(norm.height_mean))
+                 / np.float32(norm.height_std))[:, None].astype(np.float32)
     return torch.from_numpy(np.ascontiguousarray(np.concatenate([colours, extra], axis=1)))
 
 
 def dense_tensor(rgb: np.ndarray, height: np.ndarray, norm: InputNorm) -> torch.Tensor:
     """A whole image region (H x W x 3, H x W absolute mm, holes filled) -> 1 x 4 x H x W.
 
-    The height channel is the *absolute* height whitened like the relative one; the network's
-    dense path removes each candidate's centre height itself (models/fcn.py), exactly.
+    The same whitened absolute height as `patch_tensor`; the network removes each
+    candidate's centre height itself (models/fcn.py), exactly.
     """
     if norm.height_mode != "relative":
         raise ValueError("the dense transform needs height_mode 'relative'")
@@ -170,12 +176,6 @@ def dense_tensor(rgb: np.ndarray, height: np.ndarray, norm: InputNorm) -> torch.
     np.subtract(height, np.float32(norm.height_mean), out=x[0, 3], dtype=np.float32)
     x[0, 3] /= np.float32(norm.height_std)
     return torch.from_numpy(x)
-
-
-def centre_shift(norm: InputNorm) -> float:
-    """What the dense pass adds to the centre pixel's whitened height so that subtracting it
-    from the block means gives the patch's (b - h_c - mean) / std exactly: mean / std."""
-    return norm.height_mean / norm.height_std
 
 
 def crop_patches(rgb: np.ndarray, height: np.ndarray, us: np.ndarray,

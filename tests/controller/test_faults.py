@@ -37,8 +37,8 @@ CASES = [
      "camera: capture 1: no answer within 3 s after 3 tries"),
     ("camera-garbage", [Rule("camera", "garbage", nth=1, times=3)], False, "CAPTURE",
      "no answer within 3 s after 3 tries"),
-    ("camera-nan-storm", [Rule("camera", "nan_storm", nth=1, times=5)], False, "FILL",
-     "holes after 5 capture(s)"),
+    ("camera-nan-storm", [Rule("camera", "nan_storm", nth=1, times=2)], False, "FILL",
+     "holes after 2 capture(s)"),
     ("camera-no-markers", [Rule("camera", "no_markers", nth=1)], False, "FILL",
      "cannot locate the trays: tray a: saw 0 of its 4 ArUco markers"),
     ("planner-silent", [Rule("planner", "silent", nth=1, times=2)], True, "PLAN",
@@ -124,13 +124,15 @@ def test_camera_nan_holes_twice_means_two_more_captures(make_rig):
     assert "depth complete after 3 capture(s)" in rig.reasons("PLAN")[0]
 
 
-def test_camera_nan_storm_exhausts_the_tries(make_rig):
+def test_camera_nan_storm_stops_capturing_when_captures_stop_paying_off(make_rig):
+    # A storm's holes move so little between captures that the second capture fills
+    # less than min_fill_gain of them: FILL gives up instead of using all max_captures.
     rig = make_rig([Rule("camera", "nan_storm", nth=1, times=0)])
     rig.start("collect", 1)
     assert rig.run_until(lambda: rig.state == "FAULT", 60)
     assert rig.transitions() == ["IDLE", "HOME", "SELECT_TRAY",
-                                 *(["CAPTURE", "FILL"] * 5), "FAULT"]
-    assert rig.mocks.camera.frames_sent == 5
+                                 *(["CAPTURE", "FILL"] * 2), "FAULT"]
+    assert rig.mocks.camera.frames_sent == 2
 
 
 def test_garbage_frames_are_counted_as_rejected(make_rig):

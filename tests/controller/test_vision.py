@@ -98,9 +98,25 @@ def test_too_many_holes_are_not_trusted():
         d = truth.copy()
         d[rng.random(d.shape) < 0.9] = np.nan
         captures.append(d)
-    result = fill_depth(captures, max_captures=5, max_inpaint_fraction=0.05)
+    result = fill_depth(captures, max_captures=5, max_inpaint_fraction=0.05, min_gain=0.0)
     assert not result.ok and result.depth_mm is None
     assert "% holes after 5 capture(s)" in result.reason
+
+
+def test_captures_stop_when_they_no_longer_fill_enough_holes():
+    rng = np.random.default_rng(1)
+    truth = _surface()
+    shadow = np.zeros(truth.shape, bool)
+    shadow[:, :10] = True                      # a shadow no capture fills
+    captures = []
+    for _ in range(5):
+        d = truth.copy()
+        d[shadow | (rng.random(d.shape) < 0.02)] = np.nan
+        captures.append(d)
+    result = fill_depth(captures, max_captures=5, max_inpaint_fraction=0.5, min_gain=0.25)
+    assert result.ok and result.inpainted
+    assert result.captures == 2                # the second capture filled the dropouts only
+    assert np.all(np.isfinite(result.depth_mm))
 
 
 def test_averager_refuses_captures_of_another_size():

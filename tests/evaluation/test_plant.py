@@ -58,3 +58,15 @@ def test_a_restored_plant_continues_identically(cycled) -> None:
     ob = copy.run_cycle(copy.random_point)[0]
     assert (oa.x_mm, oa.y_mm, oa.true_g, oa.mass_g) == (ob.x_mm, ob.y_mm, ob.true_g, ob.mass_g)
     assert np.isfinite(oa.true_g)
+
+
+def test_direction_switch_threshold_scales_with_the_food_in_the_cell() -> None:
+    from cellctl.evaluation.harness import SWITCH_FRACTION, make_cell
+
+    sim = make_sim("coffee", 2)
+    total = sim.tray_mass_g(0) + sim.tray_mass_g(1)
+    cell = make_cell(sim, 2, None)
+    assert cell.settings.switch_below_g == pytest.approx(SWITCH_FRACTION * total)
+    assert make_cell(sim, 2, 123.0).settings.switch_below_g == 123.0
+    # everything else is the controller's own configuration
+    assert cell.settings.spill_threshold_g == FastCell(sim, 2).settings.spill_threshold_g

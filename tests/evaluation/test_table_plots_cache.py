@@ -65,3 +65,18 @@ def test_fingerprint_is_stable_and_sensitive() -> None:
     a = fingerprint({"attempts": 50, "seed": 1})
     assert a == fingerprint({"seed": 1, "attempts": 50})
     assert a != fingerprint({"attempts": 51, "seed": 1})
+
+
+def test_report_writes_tables_and_figures(tmp_path) -> None:
+    from cellctl.evaluation.report import write_report
+
+    meta = {"foods": {"coffee": {"targets": [{"label": "mean", "grams": 22.0}],
+                                 "train_mean_g": 22.0, "train_std_g": 5.0,
+                                 "masses_first_seed": list(np.random.default_rng(1)
+                                                           .normal(22, 5, 200))}}}
+    tables = write_report(_records(), meta, tmp_path, "cellctl eval --food coffee")
+    text = tables.read_text()
+    assert tables.name == "tables_coffee.md"
+    assert "cellctl eval --food coffee" in text and "| 50 | EE |" in text
+    assert (tmp_path / "coffee_mass_hist.png").exists()
+    assert (tmp_path / "coffee_success_vs_size.png").exists()

@@ -17,10 +17,11 @@ from models.fcn import FCNet, NetConfig, random_codes
 torch.set_num_threads(1)
 
 
-def _models(seed: int = 3) -> ModelSet:
-    norm = InputNorm(rgb_mean=[0.4, 0.3, 0.2], rgb_std=[0.2, 0.15, 0.1], height_mean=1.5,
+def _models(seed: int = 3, absolute_centre: bool = True) -> ModelSet:
+    norm = InputNorm(rgb_mean=[0.4, 0.3, 0.2], rgb_std=[0.2, 0.15, 0.1], height_mean=51.5,
                      height_std=9.0)
-    ms = ModelSet(NetConfig(), norm, replace(norm, clip=5.0), 22.0, 5.0, seed=seed)
+    ms = ModelSet(NetConfig(absolute_centre=absolute_centre), norm, replace(norm, clip=5.0),
+                  22.0, 5.0, seed=seed)
     # make every head non-trivial: random biases so no ReLU region is dead everywhere
     with torch.no_grad():
         for net in (ms.mass, ms.ee, ms.ee_oof, ms.rnd_predictor):
@@ -66,19 +67,26 @@ def test_dense_equals_patch_at_several_lattice_phases_and_borders(scene):
     _assert_equal(ms.dense_scores(rgb, height, u, v), ms.patch_scores_at(rgb, height, u, v))
 
 
-def test_absolute_height_level_does_not_change_any_output(scene):
+def test_only_the_grasp_point_height_sees_the_absolute_level(scene):
     rgb, height, corners = scene
     cands = paper_grid(corners, 35)
-    ms = _models()
-    a = ms.dense_scores(rgb, height, cands.u, cands.v)
-    b = ms.dense_scores(rgb, height + 37.0, cands.u, cands.v)
+    paper = _models(absolute_centre=False)      # the paper: heights relative to the centre
+    a = paper.dense_scores(rgb, height, cands.u, cands.v)
+    b = paper.dense_scores(rgb, height + 37.0, cands.u, cands.v)
     _assert_equal(a, b, tol=2e-4)
+    ours = _models()                            # plus the food's height at the grasp point
+    lifted = ours.dense_scores(rgb, height + 37.0, cands.u, cands.v)
+    base = ours.dense_scores(rgb, height, cands.u, cands.v)
+    assert np.abs(lifted.mass - base.mass).max() > 0.01
 
 
 def test_flip_codes_equal_flipping_the_input():
     torch.manual_seed(0)
     net = FCNet(NetConfig(out_dim=3)).eval()
     x = torch.randn(16, 4, 150, 150)
+    # a flip is about the grasp point, whose height it keeps: make the 2 x 2 middle equal so
+    # flipping the tensor itself keeps the centre pixel's value too
+    x[:, 3, 74:76, 74:76] = x[:, 3, 75:76, 75:76]
     codes = random_codes(16, np.random.default_rng(1))
     flipped = x.clone()
     for i, c in enumerate(codes.tolist()):

@@ -99,18 +99,22 @@ def kill_in_state(soak, cell, process: str, state: str, delay_s: float = 0.0,
 
 def test_controller_killed_during_weigh_comes_back_idle_and_still(soak, cell):
     run_cycles(soak, 1)
-    old = kill_in_state(soak, cell, "controller", "WEIGH")
     motion = []
     soak.bus.subscribe(channels.GANTRY_COMMAND, gantry_command_t,
-                       lambda c, m: motion.append(("gantry", m.command)))
+                       lambda c, m: motion.append(("gantry", m.command, m.utime)))
     soak.bus.subscribe(channels.GRIPPER_COMMAND, gripper_command_t,
-                       lambda c, m: motion.append(("gripper", m.command)))
+                       lambda c, m: motion.append(("gripper", m.command, m.utime)))
+    old = kill_in_state(soak, cell, "controller", "WEIGH")
+    killed_us = int(time.time() * 1e6)
     soak.state = None
     cell.wait_restarted("controller", old, timeout_s=60)
     assert soak.wait_state(("IDLE",), 30), "the restarted controller did not report IDLE"
     soak.bus.drain(2.0)
     assert soak.state.state == "IDLE"
-    moves = [m for m in motion if m[0] == "gantry" and m[1] == gantry_command_t.MOVE]
+    # commands the old controller sent before it died may still be in flight: only what
+    # was sent after the kill counts
+    moves = [m for m in motion if m[0] == "gantry" and m[1] == gantry_command_t.MOVE
+             and m[2] > killed_us]
     assert moves == [], "the restarted controller moved the gantry by itself"
     assert cell.restarts("controller") >= 1
     assert_store_sound(soak, cell)

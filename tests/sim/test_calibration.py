@@ -90,14 +90,15 @@ def test_noise_is_real_and_heteroscedastic(rice_run):
 
 
 def test_a_fitted_mass_model_keeps_an_error_that_varies_across_the_tray():
-    """A ridge regression on the visible height patch (15 x 15 samples, 10 mm apart,
-    relative to the grasp point) fitted on 300 rice grasps: held-out error stays well
-    above zero, and it is larger in the noisier half of the held-out grasps."""
+    """A simple mass model fitted on 300 rice grasps: least squares on the volume that the
+    visible surface puts above the fingertips inside the footprint (5 mm samples) and its
+    square. Its held-out error stays above the aleatoric floor (never zero), and it is
+    larger in the noisiest quarter of the held-out grasps than in the quietest."""
     cell = SimCell(load_food("rice"), seed=7)
     rng = np.random.default_rng(7)
     direction = Direction(cell)
-    offs = np.arange(-70, 71, 10.0)
-    ox, oy = (a.ravel() for a in np.meshgrid(offs, offs))
+    ox, oy = (a.ravel() for a in np.meshgrid(np.arange(-32.5, 33, 5.0),
+                                              np.arange(-30.0, 31, 5.0)))
     feats, mass, noise = [], [], []
     for _ in range(400):
         pick = direction.select()
@@ -105,22 +106,24 @@ def test_a_fitted_mass_model_keeps_an_error_that_varies_across_the_tray():
         t = cell.trays[pick]
         px = np.clip(x + ox, t.inner_x_mm, t.inner_x_mm + t.length_mm)
         py = np.clip(y + oy, t.inner_y_mm, t.inner_y_mm + t.width_mm)
-        patch = cell.surface_height(pick, px, py)
         centre = float(cell.surface_height(pick, x, y))
-        feats.append(np.concatenate([patch - centre, [centre, 1.0]]))
+        tip = max(centre - 20.0, 1.0)
+        vol = float(np.clip(cell.surface_height(pick, px, py) - tip, 0, 45).sum()) * 25e-3
+        feats.append([vol, vol**2 / 100.0, 1.0])
         out = cell.grasp(x, y, centre - 20.0)
         mass.append(out.mass_g)
         noise.append(out.noise_std_g)
         cell.release(*random_point(cell, 1 - pick, rng))
     a, m, s = np.array(feats), np.array(mass), np.array(noise)
     tr, te = slice(0, 300), slice(300, 400)
-    w = np.linalg.solve(a[tr].T @ a[tr] + 1.0 * np.eye(a.shape[1]), a[tr].T @ m[tr])
+    w, *_ = np.linalg.lstsq(a[tr], m[tr], rcond=None)
     err = m[te] - a[te] @ w
     rmse = float(np.sqrt(np.mean(err**2)))
-    # it cannot beat the aleatoric noise floor, let alone reach zero error
+    # the visible surface explains most of the spread ...
+    assert rmse < 0.5 * float(np.std(m[te]))
+    # ... but it cannot beat the aleatoric noise floor, let alone reach zero error
     assert rmse > 0.9 * float(np.sqrt(np.mean(s[te] ** 2))) > 1.0
     # its error varies across the tray: larger where the surface makes outcomes noisier
-    noisy = s[te] >= np.percentile(s[te], 75)
-    quiet = s[te] <= np.percentile(s[te], 25)
-    print(f"ridge rmse {rmse:.2f} g, noisy {np.mean(np.abs(err[noisy])):.2f}, quiet {np.mean(np.abs(err[quiet])):.2f}")
-    assert np.mean(np.abs(err[noisy])) > np.mean(np.abs(err[quiet]))
+    noisy = s[te] / m[te] >= np.percentile(s[te] / m[te], 75)
+    quiet = s[te] / m[te] <= np.percentile(s[te] / m[te], 25)
+    assert np.mean(np.abs(err[noisy] / m[te][noisy])) > np.mean(np.abs(err[quiet] / m[te][quiet]))

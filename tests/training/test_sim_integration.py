@@ -68,6 +68,7 @@ def test_trained_baseline_beats_random_on_the_simulated_plant():
                       oof_fit=FitOptions(max_steps=20), rnd_fit=FitOptions(max_steps=20),
                       head_fit=FitOptions(batch_size=64, max_steps=40))
     result = train_models(np.stack(rgbs), np.stack(heights).astype(np.float32), masses, cfg)
+    print({k: v for k, v in result.metrics.items() if "mass" in k})
     train_mass = masses[result.train_index]
     bundle = Bundle(result.models, {"food": "coffee", "version": "integration",
                                     "mass_range_g": [train_mass.min(), train_mass.max()]})

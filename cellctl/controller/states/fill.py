@@ -21,7 +21,8 @@ class Fill(StateWork):
             holes = cycle.averager.add(frame.depth_mm)
         except ValueError as exc:
             return Step("fault", f"camera: {exc}")
-        if needs_another_capture(cycle.averager, settings.max_captures):
+        if needs_another_capture(cycle.averager, settings.max_captures,
+                                 settings.min_fill_gain):
             return Step("recapture", f"depth has {holes} px of holes after "
                                      f"{cycle.averager.captures} capture(s): capturing again")
         result = finish_fill(cycle.averager, settings.max_inpaint_fraction,
