@@ -23,7 +23,7 @@ import torch
 
 from models.estimator import ModelSet
 
-FORMAT = 1
+FORMAT = 2   # 2: the height channel is absolute (made relative in the network)
 META_FILE = "bundle.json"
 WEIGHTS_FILE = "weights.pt"
 

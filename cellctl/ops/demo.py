@@ -29,6 +29,8 @@ from cellctl.ops.session import CellSession, SessionError
 
 log = logging.getLogger("demo")
 
+MAX_SERVE_FAULTS = 3
+
 
 def banner(text: str) -> None:
     print(f"\n=== {text} " + "=" * max(0, 70 - len(text)), flush=True)
@@ -69,9 +71,14 @@ def serve(food_arg: str, food: str, db: Path, bundles: Path, targets: list[float
         session.on_grasp = on_grasp
         session.start("serve")
         deadline = time.monotonic() + 60 + 20 * total
+        faults = 0
         while len(session.grasps) < total and time.monotonic() < deadline:
             session.spin(0.2)
             if session.state_name in ("FAULT", "ESTOP"):
+                faults += 1
+                if faults > MAX_SERVE_FAULTS:
+                    raise SessionError(f"serving stopped after {MAX_SERVE_FAULTS} faults; "
+                                       f"last: {session.describe()}")
                 log.warning("serve: %s; resetting and continuing", session.describe())
                 session.start("serve")
             elif session.state_name == "IDLE" and len(session.grasps) < total:

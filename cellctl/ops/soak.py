@@ -359,6 +359,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="where the run's database and logs go (default: a temp dir)")
     parser.add_argument("--no-kill", action="store_true",
                         help="inject only device faults, never kill a process")
+    parser.add_argument("--spare", default="",
+                        help="comma-separated processes never to kill (e.g. scale_a,scale_b)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -370,7 +372,13 @@ def run(args: argparse.Namespace) -> int:
     db = workdir / "runs" / "soak.db"
     env = {"CELLCTL_DB": str(db), "CELLCTL_SIM_SEED": str(args.seed),
            "CELLCTL_SIM_SPEEDUP": f"{args.speedup:g}"}
-    kinds = SIM_FAULTS if args.no_kill else ALL_FAULTS
+    spare = {n for n in args.spare.split(",") if n}
+    unknown = spare - set(KILLABLE)
+    if unknown:
+        print(f"soak: --spare names unknown processes {sorted(unknown)} (known: {KILLABLE})",
+              file=sys.stderr)
+        return 2
+    kinds = SIM_FAULTS if args.no_kill else [f for f in ALL_FAULTS if f.kill not in spare]
     log.info("soak: %d cycles, fault chance %.3f per cycle, in %s", args.cycles, args.faults,
              workdir)
     def on_sigterm(_signum: int, _frame: object) -> None:

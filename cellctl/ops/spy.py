@@ -150,16 +150,23 @@ def spy_command(jar: Path, url: str) -> tuple[list[str], dict[str, str]]:
     return [lcm_spy_script(), f"--lcm-url={url}"], env
 
 
-def screenshot(jar: Path, url: str, png: Path, seconds: float = 6.0,
-               display: str = ":93") -> Path:
+def screenshot(jar: Path, url: str, png: Path, seconds: float = 6.0) -> Path:
     """Run lcm-spy under Xvfb on url for `seconds`, then save the screen as a PNG."""
     xvfb = _tool("Xvfb", "apt-get install xvfb")
     grab = _tool("import", "apt-get install imagemagick")
-    server = subprocess.Popen([xvfb, display, "-screen", "0", "1000x420x24", "-nolisten", "tcp"],
+    # -displayfd: Xvfb picks a free display number and writes it to the pipe when ready
+    read_fd, write_fd = os.pipe()
+    server = subprocess.Popen([xvfb, "-displayfd", str(write_fd), "-screen", "0",
+                               "1000x420x24", "-nolisten", "tcp"], pass_fds=(write_fd,),
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write_fd)
     spy = None
     try:
-        time.sleep(1.0)
+        with os.fdopen(read_fd) as pipe:
+            number = pipe.readline().strip()
+        if not number.isdigit():
+            raise SpyError("Xvfb did not start (no display number on -displayfd)")
+        display = f":{number}"
         cmd, env = spy_command(jar, url)
         env["DISPLAY"] = display
         spy = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,

@@ -152,8 +152,12 @@ class Camera:
                                            / np.sqrt(g2 + 1.0), 0.0)
             occl = 1.0 - 0.35 * view.wall_cells * (1.0 - hf / g.depth_mm)
             blend = 0.5 + 0.5 * np.sin(hf * (2.0 * np.pi / view.period))
-            p_hole = np.clip((np.sqrt(g2) / tan - 0.8) / 0.25, 0.0, 1.0) * 0.5
-            hole = (rng.random(hf.shape, dtype=np.float32) < p_hole).astype(np.float32)
+            # clumps of ~6 mm: one random draw per 3 x 3 cells
+            p_hole = np.clip((np.sqrt(g2) / tan - 0.85) / 0.3, 0.0, 1.0) * 0.3
+            coarse = rng.random(((hf.shape[0] + 2) // 3, (hf.shape[1] + 2) // 3),
+                                dtype=np.float32)
+            draw = np.repeat(np.repeat(coarse, 3, axis=0), 3, axis=1)[: hf.shape[0], : hf.shape[1]]
+            hole = (draw < p_hole).astype(np.float32)
             stack = cv2.merge([hf, (lam * occl).astype(np.float32), blend.astype(np.float32),
                                hole])
             px = view.warp(stack)

@@ -72,9 +72,12 @@ def run(args: argparse.Namespace) -> int:
     frame = cell.render()
     cv2.imwrite(str(out / "rgb.png"), frame.rgb[:, :, ::-1])
     d = frame.depth_mm
-    finite = d[np.isfinite(d)]
-    cv2.imwrite(str(out / "depth.png"),
-                colourise(-d, -float(finite.max()), -float(finite.min())))
+    food_depth = np.concatenate([d[int(t.inner_y_mm) : int(t.inner_y_mm + t.width_mm),
+                                   int(t.inner_x_mm) : int(t.inner_x_mm + t.length_mm)].ravel()
+                                 for t in cell.trays])
+    lo, hi = np.nanpercentile(food_depth, [1, 99])
+    # colour scale over the food (near = red), so the surface, not the rims, fills it
+    cv2.imwrite(str(out / "depth.png"), colourise(-d, -float(hi), -float(lo)))
     top = max(float(t.h.max()) for t in cell.trays)
     for t in cell.trays:
         img = colourise(t.h, 0.0, top)

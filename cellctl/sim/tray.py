@@ -18,7 +18,7 @@ import numpy as np
 from cellctl.sim.avalanche import collapse, deposit_cone, lower_envelope
 
 CELL_MM = 2.0
-COLLAPSE_MARGIN_CELLS = 28  # ~56 mm around a grasp: how far a collapse may reach
+COLLAPSE_MARGINS_CELLS = (28, 60)  # ~56 then ~120 mm around a grasp, then the whole tray
 
 
 class Tray:
@@ -99,11 +99,20 @@ class Tray:
 
     def collapse(self, r0: int, r1: int, c0: int, c1: int) -> bool:
         """Let unstable material slide down after a disturbance of cells [r0:r1, c0:c1];
-        volume is conserved. Works on a fixed-size window around the disturbance (the
-        rest of the tray was stable) and falls back to the whole tray if the flow reaches
-        the window's edge. Returns True when the window sufficed."""
-        wr = min(self.rows, (r1 - r0) + 2 * COLLAPSE_MARGIN_CELLS)
-        wc = min(self.cols, (c1 - c0) + 2 * COLLAPSE_MARGIN_CELLS)
+        volume is conserved. Works on a window around the disturbance (the rest of the
+        tray was stable), widening it if the flow reaches the window's edge, and falls back
+        to the whole tray last. Returns True when a window sufficed."""
+        for margin in COLLAPSE_MARGINS_CELLS:
+            if self._collapse_window(r0, r1, c0, c1, margin):
+                return True
+        full = np.zeros(self.h.shape, dtype=bool)
+        full[r0:r1, c0:c1] = True
+        collapse(self.h, self.tan_repose, self.cell_x_mm, self.cell_y_mm, full)
+        return False
+
+    def _collapse_window(self, r0: int, r1: int, c0: int, c1: int, margin: int) -> bool:
+        wr = min(self.rows, (r1 - r0) + 2 * margin)
+        wc = min(self.cols, (c1 - c0) + 2 * margin)
         top = int(np.clip((r0 + r1) // 2 - wr // 2, 0, self.rows - wr))
         left = int(np.clip((c0 + c1) // 2 - wc // 2, 0, self.cols - wc))
         view = self.h[top : top + wr, left : left + wc]
@@ -118,13 +127,10 @@ class Tray:
             left > 0 and changed[:, 0].any(),
             left + wc < self.cols and changed[:, -1].any(),
         )
-        if not any(edges):
-            return True
-        view[:] = before
-        full = np.zeros(self.h.shape, dtype=bool)
-        full[r0:r1, c0:c1] = True
-        collapse(self.h, self.tan_repose, self.cell_x_mm, self.cell_y_mm, full)
-        return False
+        if any(edges):
+            view[:] = before
+            return False
+        return True
 
     def deposit(self, lx: float, ly: float, mass_g: float) -> float:
         """Drop `mass_g` at (lx, ly): it forms a cone at the angle of repose on the surface,

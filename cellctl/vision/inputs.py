@@ -4,10 +4,12 @@ The paper's input processing: a 150 x 150 px (~150 mm) patch centred on the gras
 height made relative to the patch centre, then pseudo-coloured with OpenCV's
 `applyColorMap`. Both height encodings are offered:
 
-* ``relative`` (**default**): the relative height in mm as one float channel. It keeps the
-  millimetre resolution that the 8-bit colour map throws away, and it is linear in the
-  height, which is what lets the dense whole-image pass reproduce the per-patch centre
-  subtraction exactly (see models/fcn.py). Dense scoring needs it.
+* ``relative`` (**default**): the height in mm as one float channel, made relative to the
+  patch centre inside the network (zero-sum first-layer kernels and an exact centre
+  subtraction, models/fcn.py). It keeps the millimetre resolution that the 8-bit colour
+  map throws away, and it is linear in the height, which is what lets the dense
+  whole-image pass reproduce the per-patch centre subtraction exactly. Dense scoring
+  needs it.
 * ``colormap``: the paper's pseudo-colouring (JET over +-`COLORMAP_RANGE_MM`) as three
   more channels; scored per patch only, because colouring after subtracting each
   candidate's own centre height is not something one shared pass can do.

@@ -34,8 +34,9 @@ def test_fast_path_replays_the_full_stack(tmp_path) -> None:
     db = tmp_path / "full.sqlite"
     env = dict(os.environ, OMP_NUM_THREADS="1")
     proc = subprocess.run(
-        [sys.executable, "-m", "cellctl.cli", "collect", "--sim", "--food", "coffee",
-         "--cycles", str(CYCLES), "--seed", str(SEED), "--db", str(db)],
+        [sys.executable, "-m", "cellctl.cli", "collect", "--food", "coffee",
+         "--samples", str(CYCLES), "--seed", str(SEED), "--db", str(db),
+         "--workdir", str(tmp_path / "cell"), "--no-progress"],
         capture_output=True, text=True, timeout=600, env=env)
     assert proc.returncode == 0, proc.stderr[-2000:]
     with SampleStore(db) as store:

@@ -64,18 +64,19 @@ def test_trained_baseline_beats_random_on_the_simulated_plant():
         masses.append(mass)
     masses = np.array(masses)
     cfg = TrainConfig(seed=0, k_folds=2, progress=False,
-                      fit=FitOptions(max_steps=200, patience=12),
+                      fit=FitOptions(max_steps=300, patience=15),
                       oof_fit=FitOptions(max_steps=20), rnd_fit=FitOptions(max_steps=20),
                       head_fit=FitOptions(batch_size=64, max_steps=40))
     result = train_models(np.stack(rgbs), np.stack(heights).astype(np.float32), masses, cfg)
-    print({k: v for k, v in result.metrics.items() if "mass" in k})
     train_mass = masses[result.train_index]
     bundle = Bundle(result.models, {"food": "coffee", "version": "integration",
                                     "mass_range_g": [train_mass.min(), train_mass.max()]})
     planner = Planner({"coffee": bundle})
-    target = float(np.mean(masses))
+    # the paper's outer targets (mean -+ one std of the random grasps): random grasping misses
+    # them by about a std; a model that learned anything from the surface must do better
+    targets = [float(np.mean(masses) - np.std(masses)), float(np.mean(masses) + np.std(masses))]
 
-    def planned(rule):
+    def planned(rule, target):
         def choose(tray, frame):
             plan = planner.plan(frame, _corners(cell, tray, frame), target, rule,
                                 pick_tray=tray, rng=rng)
@@ -83,9 +84,12 @@ def test_trained_baseline_beats_random_on_the_simulated_plant():
         return choose
 
     errors = {"baseline": [], "random": []}
-    for _ in range(20):
+    for i in range(24):
+        target = targets[i % 2]
         for rule in errors:
-            errors[rule].append(abs(_grasp(cell, direction, rng, planned(rule))[0] - target))
+            got = _grasp(cell, direction, rng, planned(rule, target))[0]
+            errors[rule].append(abs(got - target))
     base, rand = np.mean(errors["baseline"]), np.mean(errors["random"])
-    print(f"mean |error| at {target:.1f} g: baseline {base:.2f} g, random {rand:.2f} g")
+    print(f"mean |error| at {targets[0]:.1f} and {targets[1]:.1f} g: baseline {base:.2f} g, "
+          f"random {rand:.2f} g")
     assert base < rand, f"baseline mean error {base:.2f} g vs random {rand:.2f} g"
