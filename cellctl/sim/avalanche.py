@@ -98,11 +98,13 @@ def collapse(h: np.ndarray, tan_repose: float, cell_x_mm: float, cell_y_mm: floa
     region = np.zeros(h.shape, dtype=bool) if basin is None else basin.copy()
     f = h.copy()
     total = float(f.sum())
+    stable = False
     for _ in range(rounds):
         low = lower_envelope(f, tan_repose, cell_x_mm, cell_y_mm)
         excess = f - low
         moved = excess > tol_mm
         if not moved.any():
+            stable = True  # f is its own envelope
             break
         region |= moved
         # the foot of the slope: one cell around the cut region
@@ -116,9 +118,9 @@ def collapse(h: np.ndarray, tan_repose: float, cell_x_mm: float, cell_y_mm: floa
         level = _fill_level(low[region], volume)
         low[region] = np.maximum(low[region], level)
         f = low
-    low = lower_envelope(f, tan_repose, cell_x_mm, cell_y_mm)
-    rest = float(total - low.sum())  # what is left over, including rounding
-    f = low
+    if not stable:
+        f = lower_envelope(f, tan_repose, cell_x_mm, cell_y_mm)
+    rest = float(total - f.sum())  # what is left over, including rounding
     if rest > tol_mm:
         masked = np.where(region, f, np.inf) if region.any() else f
         r, c = np.unravel_index(int(np.argmin(masked)), f.shape)
@@ -139,24 +141,40 @@ def deposit_cone(h: np.ndarray, volume_mm3: float, col: float, row: float, tan_r
     target = volume_mm3 / area  # in cell-height units
     if target <= 0.0:
         return 0.0
-    # a window large enough for the cone (radius where it meets the floor, plus margin)
-    reach = (3.0 * volume_mm3 / (np.pi * tan_repose)) ** (1 / 3) + h.max() / tan_repose
-    rc = int(reach / cell_x_mm) + 3
-    rr = int(reach / cell_y_mm) + 3
+    # a window for the cone: 1.6 x the radius of the same cone on a flat floor, widened
+    # (and the deposit redone) whenever the cone still reaches the window's edge
+    reach = 1.6 * (3.0 * volume_mm3 / (np.pi * tan_repose)) ** (1 / 3) + 6.0
+    while True:
+        lost = _deposit_in_window(h, target, col, row, tan_repose, cell_x_mm, cell_y_mm,
+                                  max_height, reach)
+        if lost is not None:
+            return lost
+        reach *= 2.0
+
+
+def _deposit_in_window(h: np.ndarray, target: float, col: float, row: float,
+                       tan_repose: float, cell_x_mm: float, cell_y_mm: float,
+                       max_height: float, reach: float) -> float | None:
+    rows, cols = h.shape
+    area = cell_x_mm * cell_y_mm
+    rc = int(reach / cell_x_mm) + 2
+    rr = int(reach / cell_y_mm) + 2
     r0, r1 = max(0, int(row) - rr), min(rows, int(row) + rr + 1)
     c0, c1 = max(0, int(col) - rc), min(cols, int(col) + rc + 1)
     sub = h[r0:r1, c0:c1]
-    xs = (np.arange(c0, c1) + 0.5 - (col + 0.0)) * cell_x_mm
-    ys = (np.arange(r0, r1) + 0.5 - (row + 0.0)) * cell_y_mm
+    xs = (np.arange(c0, c1) - col) * cell_x_mm
+    ys = (np.arange(r0, r1) - row) * cell_y_mm
     dist = np.hypot(ys[:, None], xs[None, :])
     cone = -tan_repose * dist
 
+    base = float(sub.sum())
+
     def added(apex: float) -> float:
-        return float(np.maximum(sub, apex + cone).sum() - sub.sum())
+        return float(np.maximum(sub, apex + cone).sum()) - base
 
     lo = float(sub.min())
     hi = float(sub.max()) + target + tan_repose * dist.max() + 1.0
-    for _ in range(40):
+    for _ in range(32):
         mid = 0.5 * (lo + hi)
         if added(mid) < target:
             lo = mid
@@ -164,6 +182,13 @@ def deposit_cone(h: np.ndarray, volume_mm3: float, col: float, row: float, tan_r
             hi = mid
     new = np.maximum(sub, hi + cone)
     add = new - sub
+    whole = r0 == 0 and c0 == 0 and r1 == rows and c1 == cols
+    touches = (
+        (r0 > 0 and add[0].any()) or (r1 < rows and add[-1].any())
+        or (c0 > 0 and add[:, 0].any()) or (c1 < cols and add[:, -1].any())
+    )
+    if touches and not whole:
+        return None
     total = add.sum()
     if total > 0:
         add *= target / total  # exact volume; shape error < 1e-9

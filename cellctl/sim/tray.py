@@ -18,7 +18,7 @@ import numpy as np
 from cellctl.sim.avalanche import collapse, deposit_cone, lower_envelope
 
 CELL_MM = 2.0
-COLLAPSE_MARGINS_CELLS = (28, 60)  # ~56 then ~120 mm around a grasp, then the whole tray
+COLLAPSE_MARGINS_CELLS = (26, 60)  # ~52 then ~120 mm around a grasp, then the whole tray
 
 
 class Tray:
