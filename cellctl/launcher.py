@@ -496,6 +496,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--food", help="food in the trays (default from the table: coffee)")
     parser.add_argument("--url", help="use this LCM URL instead of starting a TCP hub")
     parser.add_argument("--only", help="comma-separated processes to start (table names)")
+    parser.add_argument("--env-file", type=Path,
+                        help="site settings file (e.g. /etc/cellctl/site.env) under --set")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="override a site setting, e.g. CELLCTL_SIM_SPEEDUP=50")
     parser.add_argument("--record", action="store_true",
@@ -504,6 +506,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="where runs/ (database, logs, run file) goes")
     parser.add_argument("--table", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--program", help=argparse.SUPPRESS)
+
+
+def read_env_file(path: Path) -> dict[str, str]:
+    """KEY=VALUE lines as in a systemd EnvironmentFile (comments, blank lines, quotes)."""
+    out = {}
+    for number, raw in enumerate(path.read_text().splitlines(), start=1):
+        line = raw.strip()
+        if not line or line.startswith(("#", ";")):
+            continue
+        name, sep, value = line.partition("=")
+        if not sep or not name.strip().replace("_", "").isalnum():
+            raise LaunchError(f"{path}:{number}: not a NAME=VALUE line: {raw!r}")
+        value = value.strip()
+        if len(value) >= 2 and value[0] == value[-1] and value[0] in "'\"":
+            value = value[1:-1]
+        out[name.strip()] = value
+    return out
 
 
 def parse_settings(pairs: list[str]) -> dict[str, str]:
@@ -517,7 +536,8 @@ def parse_settings(pairs: list[str]) -> dict[str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    env = parse_settings(args.set)
+    env = read_env_file(args.env_file) if args.env_file else {}
+    env.update(parse_settings(args.set))
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:

@@ -37,6 +37,14 @@ RND_DIM = 16
 RND_CLIP = 5.0
 
 
+def rnd_config(cfg: NetConfig) -> NetConfig:
+    """The RND pair: half the mass net's channels (it only has to tell seen inputs from
+    unseen ones, and it is two of the dense pass's three networks), a 16-d embedding."""
+    return NetConfig(**{**cfg.to_dict(), "c1": max(2, cfg.c1 // 2), "c2": max(2, cfg.c2 // 2),
+                        "c3": max(2, cfg.c3 // 2), "hidden": max(2, cfg.hidden // 2),
+                        "out_dim": RND_DIM, "dropout": 0.0})
+
+
 @dataclass
 class Scores:
     """Per-candidate model outputs, in grams (mass, ee, ee_oof) and RND error units (rnd)."""
@@ -64,7 +72,7 @@ class ModelSet:
         self.mass = FCNet(cfg)
         self.ee = ErrorHead(cfg)
         self.ee_oof = ErrorHead(cfg)
-        rnd_cfg = NetConfig(**{**cfg.to_dict(), "out_dim": RND_DIM, "dropout": 0.0})
+        rnd_cfg = rnd_config(cfg)
         self.rnd_target = frozen(FCNet(rnd_cfg))
         self.rnd_predictor = FCNet(rnd_cfg)
 

@@ -41,12 +41,15 @@ def rss_mb() -> float:
 
 
 def bench_frame():
-    """A frame from the simulated camera when the simulator has one, else a synthetic one."""
+    """A frame from the simulated camera when the simulator has one, else a synthetic one;
+    its depth filled as the controller fills it before it asks for a plan (FILL state)."""
     try:
         from cellctl.sim.cell import SimCell
         from cellctl.sim.food import load_food
+        from cellctl.vision.fill import inpaint_depth
 
-        return SimCell(load_food("coffee"), seed=0).render(), "simulated coffee cell"
+        frame = SimCell(load_food("coffee"), seed=0).render()
+        return frame.with_depth(inpaint_depth(frame.depth_mm)), "simulated coffee cell"
     except Exception:  # the simulator's camera is optional for this figure
         from cellctl.training.synthetic import synthetic_frame
 
@@ -69,13 +72,15 @@ def _bundle(path: str | None):
 
 
 def time_plans(planner: Planner, msg, repeats: int, stride: int, target: float) -> tuple:
-    times, plan = [], None
+    """Wall times (ms), CPU times (ms) and the last plan."""
+    times, cpu, plan = [], [], None
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         frame = decode_frame(msg)
         plan = planner.plan(frame, TRAY_A, target, "rnd", stride_px=stride)
         times.append((time.perf_counter() - start) * 1e3)
-    return times, plan
+        cpu.append((time.process_time() - cpu_start) * 1e3)
+    return times, cpu, plan
 
 
 def run(args: argparse.Namespace) -> int:
@@ -86,10 +91,10 @@ def run(args: argparse.Namespace) -> int:
     target = float(np.mean(bundle.mass_range)) if args.bundle else 22.0
     dense = Planner({bundle.food: bundle}, dense=True)
     time_plans(dense, msg, 3, args.stride, target)           # warm-up
-    dense_ms, plan = time_plans(dense, msg, args.repeats, args.stride, target)
+    dense_ms, dense_cpu, plan = time_plans(dense, msg, args.repeats, args.stride, target)
     rss = rss_mb()
     patch = Planner({bundle.food: bundle}, dense=False)
-    patch_ms, _ = time_plans(patch, msg, args.patch_repeats, args.stride, target)
+    patch_ms, patch_cpu, _ = time_plans(patch, msg, args.patch_repeats, args.stride, target)
     figures = {
         "candidates": int(plan.n_candidates),
         "dense_ms_median": statistics.median(dense_ms),
@@ -103,9 +108,10 @@ def run(args: argparse.Namespace) -> int:
           f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     print(f"  candidates               {figures['candidates']}")
     print(f"  dense end to end         {figures['dense_ms_median']:.1f} ms median "
-          f"(min {min(dense_ms):.1f}, max {max(dense_ms):.1f}, {len(dense_ms)} plans)")
+          f"(min {min(dense_ms):.1f}, max {max(dense_ms):.1f}, {len(dense_ms)} plans; "
+          f"CPU time {statistics.median(dense_cpu):.1f} ms median)")
     print(f"  per-patch end to end     {figures['patch_ms_median']:.0f} ms median "
-          f"({len(patch_ms)} plans)")
+          f"({len(patch_ms)} plans; CPU time {statistics.median(patch_cpu):.0f} ms)")
     print(f"  dense is                 {figures['ratio']:.0f} x faster")
     print(f"  planner RSS              {figures['rss_mb']:.0f} MB (after the dense plans)")
     if args.json:

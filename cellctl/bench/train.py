@@ -35,15 +35,17 @@ def run(args: argparse.Namespace) -> int:
 
         rgb, height, mass = synthetic_patches(args.samples, seed=0)
         source = "synthetic patches"
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     result = train_models(rgb, height, mass, TrainConfig(progress=sys.stderr.isatty()))
     train_s = time.perf_counter() - start
+    cpu_s = time.process_time() - cpu_start
     load = os.getloadavg()
     m = result.metrics
     print(f"training benchmark: {len(mass)} samples from {source}, torch threads "
           f"{torch.get_num_threads()}, {os.cpu_count()} CPUs, load average {load[0]:.2f}")
     print(f"  mass + {m['k_folds']} out-of-fold mass models + EE + EE-OOF + RND: "
-          f"{train_s:.1f} s")
+          f"{train_s:.1f} s wall, {cpu_s:.1f} s of CPU time (what the wall time would be on "
+          f"an idle core when the machine is shared)")
     print(f"  epochs: {m['epochs']}")
     print(f"  mass validation RMSE {m['mass_val_rmse_g']:.2f} g "
           f"(predicting the mean: {m['predict_mean_val_rmse_g']:.2f} g)")

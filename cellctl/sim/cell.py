@@ -41,6 +41,7 @@ class GraspOutcome:
     expected_g: float  # its noise-free expectation (the oracle)
     noise_std_g: float  # the aleatoric noise level at that point
     spilled_g: float  # swept but not kept: fell back into the tray
+    broke: bool = False  # kernels broke in the fingers (peanuts)
 
 
 class SimCell:
@@ -78,6 +79,10 @@ class SimCell:
     # --- geometry and state -----------------------------------------------------
     def tray_of(self, x_mm: float, y_mm: float) -> int | None:
         """Index of the tray whose inner area holds (x, y), or None."""
+        try:
+            x_mm, y_mm = float(x_mm), float(y_mm)
+        except (TypeError, ValueError):
+            return None
         if not (math.isfinite(x_mm) and math.isfinite(y_mm)):
             return None
         for i, tray in enumerate(self.trays):
@@ -106,7 +111,8 @@ class SimCell:
     # --- the oracle ---------------------------------------------------------------
     def expected_mass(self, tray: int, x_mm, y_mm, depth_mm: float = 20.0):
         """Noise-free expected grasp mass and aleatoric std (g) at cell-frame points, with the
-        tip `depth_mm` below the surface at each point. Vectorised; changes nothing."""
+        tip `depth_mm` below the surface at each point. Vectorised; changes nothing. Points
+        outside the tray are taken at the nearest point of its inner area."""
         f = self.grasp_features(tray, x_mm, y_mm, depth_mm)
         return f.expected_g, f.noise_std_g
 
@@ -143,8 +149,10 @@ class SimCell:
         self.last_expected_g = cap.expected_g
         self.last_noise_std_g = cap.noise_std_g
         self._touch_scale(index, sim_time_s)
+        if cap.broke:
+            log.debug("grasp %d: kernels broke in the fingers", self.grasps)
         return GraspOutcome(index, cap.captured_g, cap.expected_g, cap.noise_std_g,
-                            cap.spilled_g)
+                            cap.spilled_g, cap.broke)
 
     def release(self, x_mm: float, y_mm: float, sim_time_s: float | None = None) -> float:
         """Open the gripper over (x, y): what it holds lands as a heap in the tray there (or

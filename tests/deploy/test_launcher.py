@@ -179,3 +179,40 @@ def test_cellctl_launch_stops_everything_on_sigterm(tmp_path):
     assert not any(alive(pid) for pid in pids)
     logs = sorted(p.name for p in (tmp_path / "runs" / "logs").iterdir())
     assert logs == ["dev_a.log", "dev_b.log", "sim.log"]
+
+
+def test_run_file_settings_read_nested_device_tables(tmp_path):
+    from cellctl.launcher import run_file_settings
+
+    mapping = {"PORT_A": "{scale_a}", "CHAN": "{gantry}"}
+    data = {"pid": 1, "ports": {"scale_a": "/dev/pts/4", "gantry": "slcan:/x/gantry"}}
+    assert run_file_settings(mapping, data, tmp_path) == {"PORT_A": "/dev/pts/4",
+                                                         "CHAN": "slcan:/x/gantry"}
+    with pytest.raises(LaunchError, match="no 'gantry'.*CHAN"):
+        run_file_settings(mapping, {"devices": {"scale_a": "/dev/pts/4"}}, tmp_path)
+    with pytest.raises(LaunchError, match="not a JSON object"):
+        run_file_settings(mapping, [1, 2], tmp_path)
+
+
+def test_the_shipped_table_maps_every_device_of_the_simulators_run_file():
+    table = load_table()
+    used = {v.strip("{}") for v in table.sim_run_file.values()}
+    assert used == {"scale_a", "scale_b", "gripper", "gantry"}
+    line_vars = set().union(*(p.variables() for p in table.in_profile("sim")))
+    assert set(table.sim_run_file) <= line_vars
+    assert line_vars <= set(table.dev_env) | set(table.sim_run_file)
+
+
+def test_the_site_env_example_reads_as_launcher_settings(tmp_path):
+    from cellctl.deploy.systemd import site_env_example
+    from cellctl.launcher import read_env_file
+
+    path = tmp_path / "site.env"
+    path.write_text(site_env_example() + 'QUOTED="a b"\n')
+    env = read_env_file(path)
+    assert env["CELLCTL_SCALE_PORT_a"] == "/dev/ttyUSB0"
+    assert env["QUOTED"] == "a b"
+    assert "CELLCTL_COMMAND_KEY" not in env  # commented out
+    path.write_text("this is not a setting\n")
+    with pytest.raises(LaunchError, match="site.env:1"):
+        read_env_file(path)

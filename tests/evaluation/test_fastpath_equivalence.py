@@ -3,9 +3,9 @@
 The full stack (`cellctl collect`: the simulated cell behind its wires, the bridges, the
 controller) collects a few random grasps into a sample store; the fast path then runs the
 same plant seed and replays those grasp points through the controller's decision functions.
-Same pick trays, same insertion heights, same scale-measured masses: the fast path measures
-what the cell would have measured. Skipped, with the reason, until `cellctl.ops.collect`
-(the lead's full-stack collection) exists.
+Same pick trays, same insertion heights, the same scale-measured masses to the scales' 1 g
+resolution: the fast path measures what the cell would have measured. Skipped, with the
+reason, where `cellctl.ops.collect` (the lead's full-stack collection) is missing.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from cellctl.evaluation.plant import FastCell  # noqa: E402
 
 CYCLES = 4
 SEED = 5
+RESOLUTION_G = 1.0
 
 
 @pytest.mark.hub
@@ -54,6 +55,9 @@ def test_fast_path_replays_the_full_stack(tmp_path) -> None:
         out, _ = cell.run_cycle(replay)
         assert out.pick_tray == sample.pick_tray
         assert out.z_mm == pytest.approx(sample.z_mm, abs=0.5)
-        assert out.pick_delta_g == sample.pick_delta_g
-        assert out.place_delta_g == sample.place_delta_g
-        assert out.mass_g == sample.mass_g
+        # a stable A&D reading still flickers by one digit (1 g) with the moment it is
+        # read, and the full stack reads in real time: the deltas agree to the resolution
+        assert abs(out.pick_delta_g - sample.pick_delta_g) <= RESOLUTION_G
+        assert abs(out.place_delta_g - sample.place_delta_g) <= RESOLUTION_G
+        assert abs(out.mass_g - sample.mass_g) <= RESOLUTION_G
+        assert out.spill == sample.spill

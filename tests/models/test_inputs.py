@@ -33,15 +33,16 @@ def test_colormap_maps_low_to_blue_and_high_to_red():
 
 def test_flips_each_axis_with_probability_one_half():
     n = 4000
-    rgb = np.zeros((n, 150, 150, 3), np.uint8)
-    h = np.zeros((n, 150, 150), np.float32)
+    rgb = np.zeros((n, 16, 16, 3), np.uint8)     # small patches: the rule is the same
+    h = np.zeros((n, 16, 16), np.float32)
     h[:, 0, 0] = 1.0                         # a marker in the top-left corner
-    _, hf = flip_augment(rgb[:, :, :, :1].repeat(3, 3), h, np.random.default_rng(1))
-    lr = hf[:, 0, 149] + hf[:, 149, 149]
-    ud = hf[:, 149, 0] + hf[:, 149, 149]
+    rgb[:, 0, 0] = 255
+    rf, hf = flip_augment(rgb, h, np.random.default_rng(1))
+    lr = hf[:, 0, 15] + hf[:, 15, 15]
+    ud = hf[:, 15, 0] + hf[:, 15, 15]
     assert abs(lr.mean() - 0.5) < 0.03 and abs(ud.mean() - 0.5) < 0.03
-    both = hf[:, 149, 149].mean()
-    assert abs(both - 0.25) < 0.03            # independent
+    assert abs(hf[:, 15, 15].mean() - 0.25) < 0.03            # independent
+    np.testing.assert_array_equal(rf[..., 0] == 255, hf == 1.0)  # colour and height together
 
 
 def test_whitening_lut_equals_the_arithmetic_and_clips():

@@ -67,6 +67,15 @@ def test_bad_grasp_leaves_state_unchanged(coffee, x, y, z):
     assert before[1:] == after[1:]
 
 
+def test_tray_of(coffee):
+    cell = SimCell(coffee, seed=2)
+    assert cell.tray_of(100.0, 100.0) == 0
+    assert cell.tray_of(800.0, 100.0) == 1
+    assert cell.tray_of(700.0, 100.0) is None
+    assert cell.tray_of("left", 1.0) is None  # type: ignore[arg-type]
+    assert cell.tray_of(float("nan"), 100.0) is None
+
+
 def test_grasp_above_surface_takes_nothing_and_double_grasp_refused(coffee):
     cell = SimCell(coffee, seed=2)
     x, y = 360.0, 260.0
