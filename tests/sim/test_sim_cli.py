@@ -1,0 +1,48 @@
+"""`cellctl sim stats`, `cellctl sim snapshot` and `cellctl bench sim` write what they promise."""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+
+import cv2
+
+from cellctl.cli import main
+
+
+def test_stats_json_for_builtin_and_file(tmp_path):
+    out = tmp_path / "rice.json"
+    assert main(["sim", "stats", "--food", "rice", "--grasps", "15", "--json", str(out)]) == 0
+    stats = json.loads(out.read_text())
+    assert stats["food"] == "rice" and stats["grasps"] == 15
+    assert stats["mean_g"] > 0 and stats["std_g"] > 0
+    path = tmp_path / "beans.toml"
+    text = (resources.files("cellctl") / "foods" / "coffee.toml").read_text()
+    path.write_text(text.replace('name = "coffee"', 'name = "beans"'))
+    out2 = tmp_path / "beans.json"
+    assert main(["sim", "stats", "--food", str(path), "--grasps", "10", "--json", str(out2)]) == 0
+    assert json.loads(out2.read_text())["food"] == "beans"
+
+
+def test_stats_refuses_a_bad_profile(tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    text = (resources.files("cellctl") / "foods" / "coffee.toml").read_text()
+    path.write_text(text.replace("density_g_cm3 = 0.40", "density_g_cm3 = -1"))
+    assert main(["sim", "stats", "--food", str(path), "--grasps", "5"]) == 2
+    assert "bulk.density_g_cm3" in capsys.readouterr().err
+
+
+def test_snapshot_writes_the_pictures(tmp_path):
+    assert main(["sim", "snapshot", "--food", "rice", "--out", str(tmp_path), "--cycles", "3",
+                 "--grasps", "8"]) == 0
+    for name in ("rgb.png", "depth.png", "height_a.png", "height_b.png", "histograms.png"):
+        img = cv2.imread(str(tmp_path / name))
+        assert img is not None and img.size > 0, name
+    assert cv2.imread(str(tmp_path / "rgb.png")).shape[:2] == (520, 1440)
+
+
+def test_bench_writes_its_figures(tmp_path):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "sim", "--steps", "5", "--renders", "2", "--json", str(out)]) == 0
+    figures = json.loads(out.read_text())
+    assert figures["step_ms_median"] > 0 and figures["render_ms_median"] > 0
