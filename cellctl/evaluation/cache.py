@@ -63,8 +63,9 @@ class RunLayout:
     def plant_state(self, food: str, seed: int) -> Path:
         return self.seed_dir(food, seed) / "plant_after_collect.pkl"
 
-    def bundle_dir(self, food: str, seed: int, size: int) -> Path:
-        return self.seed_dir(food, seed) / "bundles" / f"n{size}"
+    def bundle_dir(self, food: str, seed: int, size: int, subsets: str = "first") -> Path:
+        name = "bundles" if subsets == "first" else f"bundles_{subsets}"
+        return self.seed_dir(food, seed) / name / f"n{size}"
 
     def cell_file(self, food: str, seed: int, method: str, size: int, target_label: str) -> Path:
         safe = target_label.replace("+", "plus").replace("-", "minus")

@@ -54,6 +54,8 @@ def command_line(args: argparse.Namespace) -> str:
         parts.append(f"--targets {args.targets}")
     if args.collect != 1300 or args.train_pool != 1000:
         parts.append(f"--collect {args.collect} --train-pool {args.train_pool}")
+    if args.subsets != "first":
+        parts.append(f"--subsets {args.subsets}")
     if args.json is not None:
         parts.append(f"--json {args.json}")
     return " ".join(parts)
@@ -82,6 +84,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--switch-below-g", type=float, default=None,
                         help="switch direction when the pick tray holds less (g); default "
                              "30 %% of the food in the cell")
+    parser.add_argument("--subsets", choices=("first", "random"), default="first",
+                        help="training subsets: the first N grasps (default) or N drawn from "
+                             "the whole training pool")
     parser.add_argument("--report", type=Path, default=None,
                         help="write plots and Markdown tables (ours / the paper's) here")
     parser.add_argument("--no-ci", action="store_true", help="print rates without intervals")
@@ -98,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
                          attempts=args.attempts, seeds=args.seeds, first_seed=args.first_seed,
                          collect_n=args.collect, train_n=args.train_pool, targets=args.targets,
                          workdir=args.workdir, progress=not args.no_progress,
-                         switch_below_g=args.switch_below_g)
+                         switch_below_g=args.switch_below_g, subsets=args.subsets)
     except ValueError as exc:
         log.error("cannot evaluate: %s", exc)
         return 2

@@ -60,6 +60,10 @@ class EvalConfig:
     # simulated 2600 g fill: the last ~200 g lie too thin (< min_grasp_z) to be grasped, so
     # the cell would grasp nothing for ever (measured: 0.0 g per grasp after ~250 cycles).
     switch_below_g: float | None = None
+    # Training subsets of the pool: "first" = the first N grasps (chronological, nested), as
+    # a cell that trains on what it has collected so far; "random" = N drawn (seeded) from
+    # the whole 1000-grasp pool, which covers every tray state the collection went through.
+    subsets: str = "first"
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.methods if m not in ALL_METHODS]
@@ -72,6 +76,8 @@ class EvalConfig:
             raise ValueError(f"collect_n ({self.collect_n}) must be >= train_n ({self.train_n})")
         if self.attempts <= 0 or self.seeds <= 0:
             raise ValueError("attempts and seeds must be positive")
+        if self.subsets not in ("first", "random"):
+            raise ValueError(f"subsets must be 'first' or 'random', got {self.subsets!r}")
         if self.targets not in ("data", "paper"):
             raise ValueError(f"targets must be 'data' or 'paper', got {self.targets!r}")
         self.workdir = Path(self.workdir)
@@ -269,7 +275,9 @@ class Evaluation:
 
     def _cell(self, food: str, seed: int, method: str, size: int, t_index: int, target: Target,
               planner=None, bundle_version: str = "") -> CellResult:
-        path = self.layout.cell_file(food, seed, method, size, target.label)
+        stored_as = method if (self.cfg.subsets == "first" or method in SIZE_INDEPENDENT) \
+            else f"{method}.{self.cfg.subsets}"
+        path = self.layout.cell_file(food, seed, stored_as, size, target.label)
         fp = self._cell_fingerprint(food, seed, method, size, target, bundle_version)
         cached = read_json(path)
         if cached and cached.get("fingerprint") == fp:
@@ -314,7 +322,10 @@ class Evaluation:
                 t_train = time.perf_counter()
                 bundle = learning_api.ensure_bundle(
                     self.layout.samples_db(food, seed), food, size,
-                    self.layout.bundle_dir(food, seed, size), seed, cfg.train_options)
+                    self.layout.bundle_dir(food, seed, size, cfg.subsets), seed,
+                    cfg.train_options,
+                    subset_seed=None if cfg.subsets == "first" else 7000 + seed,
+                    pool=cfg.train_n)
                 train_s += time.perf_counter() - t_train
                 planner = learning_api.load_planner(bundle, margin)
                 version = learning_api.bundle_version(bundle)

@@ -38,20 +38,30 @@ def _bundle_ok(bundle_dir: Path, size: int) -> bool:
 
 
 def ensure_bundle(db: Path, food: str, size: int, out_dir: Path, seed: int,
-                  options: dict[str, Any] | None = None) -> Path:
-    """The bundle trained on the first `size` usable samples (the learning side's own
-    dataset and bundle writer); trained only when it is not there yet."""
+                  options: dict[str, Any] | None = None, subset_seed: int | None = None,
+                  pool: int | None = None) -> Path:
+    """The bundle trained on the first `size` usable samples, or (subset_seed set) on
+    `size` drawn from the first `pool` (the learning side's own dataset and bundle
+    writer); trained only when it is not there yet."""
     out_dir = Path(out_dir)
     if _bundle_ok(out_dir, size):
         return out_dir
     from cellctl.data.store import SampleStore
     from cellctl.training.bundle import write_bundle
-    from cellctl.training.dataset import load_dataset
+    from cellctl.training.dataset import Dataset, load_dataset
     from cellctl.training.pipeline import TrainConfig, train_models
 
     options = dict(options or {})
     with SampleStore(db) as store:
-        data = load_dataset(store, food, size)
+        if subset_seed is None:
+            data = load_dataset(store, food, size)
+        else:
+            full = load_dataset(store, food, pool)
+            pick = np.sort(np.random.default_rng(subset_seed).choice(len(full.mass), size,
+                                                                      replace=False))
+            ids = [full.ids[i] for i in pick]
+            data = Dataset(full.rgb[pick], full.height[pick], full.mass[pick], ids,
+                           store.dataset_hash(ids))
     cfg = TrainConfig(seed=seed, progress=options.pop("progress", False), **options)
     log.info("training %s on %d samples (seed %d)", food, size, seed)
     result = train_models(data.rgb, data.height, data.mass, cfg)

@@ -177,7 +177,7 @@ def pour(tray: Tray, mass_g: float, piles: int, rng: np.random.Generator) -> Non
         return lower_envelope(raw, tray.tan_repose, tray.cell_x_mm, tray.cell_y_mm)
 
     lo, hi = 0.0, tray.depth_mm
-    for _ in range(30):
+    for _ in range(22):
         mid = 0.5 * (lo + hi)
         if shape(mid).sum() * tray.cell_area_mm2 < vol:
             lo = mid
@@ -185,7 +185,7 @@ def pour(tray: Tray, mass_g: float, piles: int, rng: np.random.Generator) -> Non
             hi = mid
     h = shape(hi)
     total = h.sum() * tray.cell_area_mm2
-    # the bisection leaves < 1e-6 of the volume: scale it away (slopes change by as little)
+    # the bisection leaves < 1e-4 of the volume: scale it away (slopes change by as little)
     if total > 0:
         tray.h[:] = h * (vol / total)
     else:

@@ -39,3 +39,12 @@ def test_bad_flags_are_refused(argv: list[str], capsys) -> None:
 def test_an_impossible_configuration_is_refused_not_crashed(capsys) -> None:
     args = _parse(["--food", "coffee", "--sizes", "2000", "--no-progress"])
     assert cli.run(args) == 2
+
+
+def test_subsets_flag_reaches_the_config() -> None:
+    from cellctl.evaluation.harness import EvalConfig
+
+    args = _parse(["--food", "coffee", "--subsets", "random"])
+    assert args.subsets == "random" and "--subsets random" in cli.command_line(args)
+    with pytest.raises(ValueError, match="subsets"):
+        EvalConfig(foods=["coffee"], subsets="sometimes")
