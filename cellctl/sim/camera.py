@@ -68,14 +68,17 @@ class _TrayView:
         self.tex0 = layers[0]
         self.dtex = layers[1] - layers[0]
         self.period = 2.0 * food.particle_size_mm
-        # distance to the nearest inner wall (mm), for wall shading
         jj = np.arange(w, dtype=np.float32)[None, :] * mpp
+        # distance of each cell to the nearest inner wall (mm), for wall shading
         cx = (np.arange(tray.cols) + 0.5) * tray.cell_x_mm
         cy = (np.arange(tray.rows) + 0.5) * tray.cell_y_mm
         cdist = np.minimum(np.minimum(cx[None, :], tray.length_mm - cx[None, :]),
                            np.minimum(cy[:, None], tray.width_mm - cy[:, None]))
         self.wall_cells = np.exp(-cdist / 25.0).astype(np.float32)
         self.x_mm = jj  # for the occlusion band along the left wall
+        self.buf = np.empty((h, w), dtype=np.float32)  # scratch, reused every render
+        self.dbuf = np.empty((h, w), dtype=np.float32)
+        self.mbuf = np.empty((h, w), dtype=bool)
 
     def warp(self, field: np.ndarray) -> np.ndarray:
         return cv2.warpAffine(field, self.affine, self.size,
@@ -162,15 +165,17 @@ class Camera:
                                hole])
             px = view.warp(stack)
             height, shade, w, holes = (px[:, :, c] for c in range(4))
-            inten = shade * (view.tex0 + w * view.dtex)
+            inten = np.multiply(w, view.dtex, out=view.buf)  # in place: fewer full passes
+            inten += view.tex0
+            inten *= shade
             box = (slice(view.v0, view.v1), slice(view.u0, view.u1))
             rgb[box] = cv2.merge([cv2.convertScaleAbs(inten, alpha=float(c))
                                   for c in self.colour])
             # depth with the holes of a stereo camera
-            d = g.camera_z_mm - height
+            d = np.subtract(np.float32(g.camera_z_mm), height, out=view.dbuf)
             k = int(rng.integers(0, self._noise.size - d.size))
             d += self._noise[k : k + d.size].reshape(d.shape)
-            mask = holes > 0.5
+            mask = np.greater(holes, 0.5, out=view.mbuf)
             n_spots = int(rng.poisson(3 + 30 * self.food.specular))
             spots = np.zeros(d.shape, dtype=np.uint8)
             su = rng.integers(0, d.shape[1], n_spots)
