@@ -40,7 +40,7 @@ def train(db: Path, food: str, out: Path, seed: int) -> None:
     from cellctl.launcher import cellctl_program
 
     cmd = [*cellctl_program(), "train", "--db", str(db), "--food", food, "--out", str(out),
-           "--seed", str(seed), "--threads", "2"]
+           "--seed", str(seed)]
     print("$ cellctl " + " ".join(cmd[len(cellctl_program()):]), flush=True)
     subprocess.run(cmd, check=True)
 
@@ -104,8 +104,8 @@ def print_serve_table(grasps: list[grasp_result_t], food: str) -> None:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--food", default="coffee")
-    parser.add_argument("--samples", type=int, default=300, help="random grasps to collect")
-    parser.add_argument("--orders", type=int, default=10, help="grasps per target and rule")
+    parser.add_argument("--samples", type=int, default=200, help="random grasps to collect")
+    parser.add_argument("--orders", type=int, default=8, help="grasps per target and rule")
     parser.add_argument("--rules", default="baseline,ee-oof",
                         help="comma-separated selection rules to serve with")
     parser.add_argument("--seed", type=int, default=0)
