@@ -112,7 +112,6 @@ def print_summary(result: CollectResult, db: Path, png: Path | None) -> None:
 def collect(food: str, samples: int, db: Path, seed: int = 0, speedup: float = 50.0,
             workdir: Path | None = None, progress: bool = True) -> CollectResult:
     from cellctl.launcher import Cell
-
     from cellctl.sim.food import load_food
 
     food_name = load_food(food).name

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -144,8 +145,10 @@ class ScaleDriver:
                                 parity=PARITIES[s.parity], stopbits=STOPBITS[s.stopbits],
                                 timeout=0, write_timeout=0.5)
         except (OSError, ValueError, serial.SerialException) as exc:
-            self._fail(now, f"cannot open {port}: {exc}")
-            return
+            ser = self._open_pseudo_terminal(port, exc)
+            if ser is None:
+                self._fail(now, f"cannot open {port}: {exc}")
+                return
         self.ser = ser
         self.port_name = port
         self._framer.clear()
@@ -159,6 +162,20 @@ class ScaleDriver:
                  s.parity, s.stopbits, self.mode)
         if self.mode == "stream":
             self.send("SIR", now)
+
+    def _open_pseudo_terminal(self, port: str, exc: Exception) -> serial.Serial | None:
+        """A Linux pseudo-terminal (the simulator's scale) may refuse 7E1 once it has been
+        opened before; it carries bytes the same either way, so open it as it is."""
+        if not os.path.realpath(port).startswith("/dev/pts/"):
+            return None
+        try:
+            ser = serial.Serial(port, baudrate=self.settings.baud, timeout=0, write_timeout=0.5)
+        except (OSError, ValueError, serial.SerialException):
+            return None
+        log.warning("%s is a pseudo-terminal that refused %d%s%d (%s): opened it as it is",
+                    port, self.settings.bytesize, self.settings.parity, self.settings.stopbits,
+                    exc)
+        return ser
 
     def _fail(self, now: float, reason: str) -> None:
         if reason != self._link_reason:

@@ -144,17 +144,10 @@ def test_a_bridge_killed_mid_cycle_restarts_and_the_cell_continues(soak, cell, b
     assert_store_sound(soak, cell)
 
 
-# A scale bridge restarted on the simulator's pseudo-terminal cannot set 7E1 again: the
-# kernel answers tcsetattr with EINVAL once the pty has been configured (reproduced with
-# plain termios: CS7|PARENB is accepted on a fresh pty, refused on the second open), so
-# pyserial fails to reopen the port. These run on a cell of their own so that a scale
-# that never comes back does not take the other tests down with it.
-PTY_REOPEN = pytest.mark.xfail(
-    reason="scale bridge cannot reopen the simulator's pty with 7E1 after a restart "
-           "(termios EINVAL); see docs/operations.md", strict=False)
-
-
-@PTY_REOPEN
+# A scale bridge restarted on the simulator's pseudo-terminal cannot set 7E1 again (the
+# kernel answers tcsetattr with EINVAL on the second open); the driver then opens the pty
+# as it is (firmware_bridge/scale/driver.py). These run on a cell of their own so that a
+# scale that never comes back cannot take the other tests down with it.
 @pytest.mark.parametrize("bridge, state", [("scale_b", "WEIGH"), ("scale_a", "SELECT_TRAY")])
 def test_a_scale_bridge_killed_mid_cycle_restarts_and_the_cell_continues(tmp_path, bridge,
                                                                          state):
