@@ -257,6 +257,7 @@ class ControllerConfig:
     fill: FillSettings = field(default_factory=FillSettings)
     min_markers: int = 3
     switch_below_g: float = 200.0
+    switch_below_fraction: float = 0.3
     stable_readings: int = 2
     settle_min_s: float = 0.2
     spill_threshold_g: float = 3.0
@@ -311,6 +312,8 @@ def parse_controller(data: dict[str, Any], source: str = "controller.toml") -> C
         timeouts=timeouts, retries=retries, fill=fill,
         min_markers=trays.integer("min_markers", d.min_markers, low=1, high=4),
         switch_below_g=trays.number("switch_below_g", d.switch_below_g, low=0.0),
+        switch_below_fraction=trays.number("switch_below_fraction", d.switch_below_fraction,
+                                           low=0.0, high=0.5),
         stable_readings=weigh.integer("stable_readings", d.stable_readings, low=1, high=100),
         settle_min_s=weigh.number("settle_min_s", d.settle_min_s, low=0.0, high=60.0),
         spill_threshold_g=weigh.number("spill_threshold_g", d.spill_threshold_g, low=0.0),

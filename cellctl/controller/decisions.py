@@ -29,14 +29,19 @@ class TrayChoice:
 
 
 def select_pick_tray(masses: dict[str, float], current: str | None,
-                     threshold_g: float) -> TrayChoice:
+                     threshold_g: float, threshold_fraction: float = 0.0) -> TrayChoice:
     """Algorithm 1's SelectTray / SwitchDirection.
 
     With no current tray, pick from the heavier one. Keep picking from the current tray
-    until its food falls below threshold_g, then switch to the other. A tray that has
+    until its food falls below the threshold, then switch to the other. A tray that has
     to be picked from but holds less than the threshold is no choice (tray None).
+
+    The threshold is threshold_g, or threshold_fraction of the food in both trays when
+    that is more: the last food of a tray lies thinner than a grasp reaches, so a fixed
+    number of grams that suits one fill of the cell starves the grasps of another.
     """
     a, b = float(masses["a"]), float(masses["b"])
+    threshold_g = max(float(threshold_g), float(threshold_fraction) * (a + b))
     if current is None:
         tray = "a" if a >= b else "b"
         if masses[tray] < threshold_g:

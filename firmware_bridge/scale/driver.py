@@ -16,6 +16,7 @@ import contextlib
 import logging
 import math
 import os
+import termios
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -144,7 +145,7 @@ class ScaleDriver:
             ser = serial.Serial(port, baudrate=s.baud, bytesize=BYTESIZES[s.bytesize],
                                 parity=PARITIES[s.parity], stopbits=STOPBITS[s.stopbits],
                                 timeout=0, write_timeout=0.5)
-        except (OSError, ValueError, serial.SerialException) as exc:
+        except (OSError, ValueError, serial.SerialException, termios.error) as exc:
             ser = self._open_pseudo_terminal(port, exc)
             if ser is None:
                 self._fail(now, f"cannot open {port}: {exc}")
@@ -170,7 +171,7 @@ class ScaleDriver:
             return None
         try:
             ser = serial.Serial(port, baudrate=self.settings.baud, timeout=0, write_timeout=0.5)
-        except (OSError, ValueError, serial.SerialException):
+        except (OSError, ValueError, serial.SerialException, termios.error):
             return None
         log.warning("%s is a pseudo-terminal that refused %d%s%d (%s): opened it as it is",
                     port, self.settings.bytesize, self.settings.parity, self.settings.stopbits,

@@ -79,3 +79,14 @@ def test_grasp_height_reads_the_surface_and_insertion_goes_below_it():
     assert insertion_z(10.0, 20.0, 3.0) == 3.0
     with pytest.raises(ValueError, match="outside"):
         grasp_height(frame, 500.0, 50.0)
+
+
+def test_direction_switches_at_a_share_of_the_food_in_the_cell():
+    from cellctl.controller.decisions import select_pick_tray
+
+    keep = select_pick_tray({"a": 1000.0, "b": 2000.0}, "a", 200.0, 0.3)
+    assert keep.tray == "a" and not keep.switched
+    switch = select_pick_tray({"a": 800.0, "b": 2200.0}, "a", 200.0, 0.3)  # 800 < 900 g
+    assert switch.tray == "b" and switch.switched and "below 900 g" in switch.reason
+    grams_only = select_pick_tray({"a": 800.0, "b": 2200.0}, "a", 200.0)
+    assert grams_only.tray == "a" and not grams_only.switched

@@ -146,8 +146,7 @@ def test_a_bridge_killed_mid_cycle_restarts_and_the_cell_continues(soak, cell, b
 
 # A scale bridge restarted on the simulator's pseudo-terminal cannot set 7E1 again (the
 # kernel answers tcsetattr with EINVAL on the second open); the driver then opens the pty
-# as it is (firmware_bridge/scale/driver.py). These run on a cell of their own so that a
-# scale that never comes back cannot take the other tests down with it.
+# as it is (firmware_bridge/scale/driver.py). These run on a cell of their own.
 @pytest.mark.parametrize("bridge, state", [("scale_b", "WEIGH"), ("scale_a", "SELECT_TRAY")])
 def test_a_scale_bridge_killed_mid_cycle_restarts_and_the_cell_continues(tmp_path, bridge,
                                                                          state):
@@ -169,9 +168,7 @@ def test_a_scale_bridge_killed_mid_cycle_restarts_and_the_cell_continues(tmp_pat
 def test_random_kills_through_the_soak_lose_nothing(cell):
     from cellctl.ops.soak import KILL_FAULTS, Soak
 
-    # the scale bridges are left out here for the pty reopen problem above
-    kills = [f for f in KILL_FAULTS if not f.kill.startswith("scale")]
-    soak = Soak(cell, cycles=6, rate=0.5, seed=7, faults=kills, progress=False)
+    soak = Soak(cell, cycles=6, rate=0.5, seed=7, faults=list(KILL_FAULTS), progress=False)
     soak.run()
     result = soak.finish(db_of(cell))
     assert result.cycles >= 6

@@ -26,9 +26,6 @@ def test_a_short_soak_with_faults_loses_nothing(tmp_path):
     out = tmp_path / "soak.json"
     proc = subprocess.run([sys.executable, "-m", "cellctl.cli", "soak", "--cycles", "12",
                            "--faults", "0.3", "--seed", "3", "--workdir", str(tmp_path / "w"),
-                           # scale bridges cannot reopen the sim's pty after a kill (see
-                           # test_crash_safety.PTY_REOPEN); their faults come via SIM_FAULT
-                           "--spare", "scale_a,scale_b",
                            "--json", str(out)], capture_output=True, text=True, timeout=600)
     assert out.exists(), proc.stdout + proc.stderr[-3000:]
     result = json.loads(out.read_text())

@@ -27,7 +27,8 @@ class SelectTray(StateWork):
                                      f"{scales.describe()}")
             return None
         masses = scales.masses()
-        choice = select_pick_tray(masses, cell.current_tray, cell.config.switch_below_g)
+        choice = select_pick_tray(masses, cell.current_tray, cell.config.switch_below_g,
+                                  cell.config.switch_below_fraction)
         if choice.tray is None:
             return Step("fault", choice.reason)
         cycle = cell.cycle
