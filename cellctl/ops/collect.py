@@ -38,6 +38,7 @@ class CollectResult:
     stored_after: int = 0
     faults: list[str] = field(default_factory=list)
     wall_s: float = 0.0
+    states: list[str] = field(default_factory=list)
 
     @property
     def cycles_per_s(self) -> float:
@@ -92,7 +93,21 @@ def drive_collection(session: CellSession, food: str, samples: int, store_count,
         bar.close()
         result.wall_s = time.monotonic() - started
         result.stored_after = store_count()
+        result.states = list(session.transitions)
     return result
+
+
+def first_cycles(states: list[str], cycles: int = 2) -> str:
+    """The FSM's state sequence up to the end of the first weighed cycles, in one line."""
+    shown: list[str] = []
+    weighed = 0
+    for state in states:
+        shown.append(state)
+        if state == "WEIGH":
+            weighed += 1
+            if weighed == cycles:
+                break
+    return " → ".join(shown)
 
 
 def print_summary(result: CollectResult, db: Path, png: Path | None) -> None:
@@ -103,6 +118,8 @@ def print_summary(result: CollectResult, db: Path, png: Path | None) -> None:
         print(f"recovered from {len(result.faults)} faults:")
         for fault in result.faults:
             print(f"  {fault}")
+    if result.states:
+        print(f"controller states, first cycles: {first_cycles(result.states)}")
     for line in text_histogram(result.grasps):
         print("  " + line)
     if png is not None and result.grasps:

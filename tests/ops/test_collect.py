@@ -25,6 +25,8 @@ def test_collect_through_the_whole_stack(tmp_path):
         capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
     assert "collected 6 rice grasps" in proc.stdout
+    assert ("HOME → SELECT_TRAY → CAPTURE → FILL" in proc.stdout
+            and "PLAN → PICK → PLACE → WEIGH → HOME" in proc.stdout), proc.stdout
     with SampleStore(db) as store:
         assert store.integrity_check() == "ok"
         samples = store.load("rice")
@@ -47,6 +49,13 @@ def test_collect_refuses_nonsense_counts(tmp_path):
                           timeout=60)
     assert proc.returncode == 2 and "--samples must be positive" in proc.stderr
     assert not (tmp_path / "x.db").exists()
+
+
+def test_first_cycles_stops_after_the_weighed_cycles():
+    from cellctl.ops.collect import first_cycles
+
+    states = ["IDLE", "HOME", "WEIGH", "HOME", "WEIGH", "HOME", "WEIGH"]
+    assert first_cycles(states, 2) == "IDLE → HOME → WEIGH → HOME → WEIGH"
 
 
 def test_histograms_in_text():
