@@ -4,21 +4,19 @@ The full stack (`cellctl collect`: the simulated cell behind its wires, the brid
 controller) collects a few random grasps into a sample store; the fast path then runs the
 same plant seed and replays those grasp points through the controller's decision functions.
 Same pick trays, same insertion heights, the same scale-measured masses to the scales' 1 g
-resolution: the fast path measures what the cell would have measured. Skipped, with the
-reason, where `cellctl.ops.collect` (the lead's full-stack collection) is missing.
+resolution: the fast path measures what the cell would have measured.
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 import subprocess
 import sys
 
 import pytest
 
-collect_mod = pytest.importorskip(
-    "cellctl.ops.collect", reason="the full-stack `cellctl collect` (cellctl.ops.collect) is not "
-                                  "built yet; the fast path is checked against it when it lands")
+collect_mod = importlib.import_module("cellctl.ops.collect")
 
 from cellctl.data.store import SampleStore  # noqa: E402
 from cellctl.evaluation.harness import make_sim  # noqa: E402

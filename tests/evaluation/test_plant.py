@@ -7,8 +7,6 @@ import pickle
 import numpy as np
 import pytest
 
-pytest.importorskip("cellctl.sim.camera", reason="the simulated camera (issue 3) is not there yet")
-
 from cellctl.controller import decisions  # noqa: E402
 from cellctl.evaluation.harness import make_sim  # noqa: E402
 from cellctl.evaluation.plant import FastCell  # noqa: E402

@@ -13,8 +13,6 @@ import pytest
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-pytest.importorskip("cellctl.sim.camera", reason="the simulated camera (issue 3) is not there yet")
-pytest.importorskip("cellctl.planner.planner", reason="the planner (issue 5) is not there yet")
 
 import torch  # noqa: E402
 

@@ -8,7 +8,6 @@ The whole simulated stack runs as separate processes over a TCP hub on loopback.
 
 from __future__ import annotations
 
-import importlib.util
 import time
 
 import pytest
@@ -16,24 +15,7 @@ import pytest
 from cellctl.bus import channels
 from cellctl.msgs import cell_command_t, gantry_command_t, gripper_command_t
 
-STACK = ["cellctl.sim.runner", "cellctl.sim.cell", "cellctl.sim.camera",
-         "cellctl.controller.process", "firmware_bridge.scale.process",
-         "firmware_bridge.gripper.process", "firmware_bridge.gantry.process",
-         "firmware_bridge.camera.process"]
-
-
-def missing_stack() -> str:
-    for name in STACK:
-        try:
-            if importlib.util.find_spec(name) is None:
-                return f"{name} is not written yet"
-        except ModuleNotFoundError:
-            return f"{name} is not written yet"
-    return ""
-
-
-pytestmark = [pytest.mark.hub, pytest.mark.slow,
-              pytest.mark.skipif(bool(missing_stack()), reason=missing_stack() or "ok")]
+pytestmark = [pytest.mark.hub, pytest.mark.slow]
 
 RUNNING = ("HOME", "SELECT_TRAY", "CAPTURE", "FILL", "PLAN", "PICK", "PLACE", "WEIGH")
 
@@ -177,8 +159,6 @@ def test_random_kills_through_the_soak_lose_nothing(cell):
     assert result.faults_recovered == result.faults_injected - len(result.unrecovered)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("cellctl.planner.process") is None,
-                    reason="the planner process is not written yet")
 def test_planner_killed_during_a_plan_restarts_and_serving_continues(tmp_path):
     """Serve mode with the simulator's oracle rule (needs no trained bundle)."""
     from cellctl.launcher import Cell

@@ -5,13 +5,14 @@ The controller runs in-process with the mock cell on memq (cellctl.mocks.rig).
 
 from __future__ import annotations
 
+import importlib
 import math
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-rig_mod = pytest.importorskip("cellctl.mocks.rig", reason="the controller's mock rig is missing")
+rig_mod = importlib.import_module("cellctl.mocks.rig")
 
 from cellctl.bus import channels  # noqa: E402
 from cellctl.msgs import cell_command_t  # noqa: E402

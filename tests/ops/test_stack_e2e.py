@@ -16,10 +16,7 @@ import pytest
 
 from cellctl.bus import channels
 
-from .test_crash_safety import missing_stack
-
-pytestmark = [pytest.mark.hub, pytest.mark.slow,
-              pytest.mark.skipif(bool(missing_stack()), reason=missing_stack() or "ok")]
+pytestmark = [pytest.mark.hub, pytest.mark.slow]
 
 
 def test_a_short_soak_with_faults_loses_nothing(tmp_path):

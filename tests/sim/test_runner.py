@@ -214,7 +214,6 @@ def test_faults_by_command_and_bad_input_rejected(cell):
 
 
 def test_camera_frames_through_the_camera_bridge(cell):
-    pytest.importorskip("cellctl.sim.camera", reason="the sim camera renderer is not here yet")
     from cellctl.msgs import camera_trigger_t, rgbd_frame_t
     from cellctl.vision.frames import decode_frame
     from firmware_bridge.camera.process import CameraBridge

@@ -9,15 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from cellctl.training.fit import FitOptions
-from cellctl.training.pipeline import TrainConfig, train_models
-
-pytest.importorskip("cellctl.sim.camera")
-
 from cellctl.planner import Planner  # noqa: E402
 from cellctl.sim.cell import SimCell  # noqa: E402
 from cellctl.sim.collect import Direction, random_point  # noqa: E402
 from cellctl.sim.food import load_food  # noqa: E402
+from cellctl.training.fit import FitOptions
+from cellctl.training.pipeline import TrainConfig, train_models
 from cellctl.vision.fill import inpaint_depth  # noqa: E402
 from cellctl.vision.patches import crop  # noqa: E402
 from models.bundle import Bundle  # noqa: E402
