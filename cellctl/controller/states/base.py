@@ -32,6 +32,24 @@ class StateWork:
         pass
 
 
+def scales_settled(cell: Cell, since: float, moment: str) -> tuple[bool, Step | None]:
+    """Whether both scales have settled; if not, the fault to raise (or None to keep waiting).
+
+    `moment` says when in words ("before the pick", "after the place") for the fault reason.
+    """
+    scales = cell.devices.scales
+    fault = scales.fault()
+    if fault:
+        return False, Step("fault", fault)
+    if scales.settled(cell.config.stable_readings):
+        return True, None
+    limit = cell.config.timeouts.scale_settle_s
+    if cell.clock.monotonic() - since >= limit:
+        return False, Step("fault", f"scales not stable within {limit:g} s {moment}: "
+                                    f"{scales.describe()}")
+    return False, None
+
+
 class RequestSequence:
     """Device requests one after the other; the first failure fails the sequence."""
 

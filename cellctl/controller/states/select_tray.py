@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from cellctl.controller.context import Cell
 from cellctl.controller.decisions import select_pick_tray
-from cellctl.controller.states.base import StateWork, Step
+from cellctl.controller.states.base import StateWork, Step, scales_settled
 
 
 class SelectTray(StateWork):
@@ -16,17 +16,10 @@ class SelectTray(StateWork):
         self.since = cell.clock.monotonic()
 
     def run(self, cell: Cell) -> Step | None:
-        scales = cell.devices.scales
-        fault = scales.fault()
-        if fault:
-            return Step("fault", fault)
-        if not scales.settled(cell.config.stable_readings):
-            limit = cell.config.timeouts.scale_settle_s
-            if cell.clock.monotonic() - self.since >= limit:
-                return Step("fault", f"scales not stable within {limit:g} s before the pick: "
-                                     f"{scales.describe()}")
-            return None
-        masses = scales.masses()
+        ready, step = scales_settled(cell, self.since, "before the pick")
+        if not ready:
+            return step
+        masses = cell.devices.scales.masses()
         choice = select_pick_tray(masses, cell.current_tray, cell.config.switch_below_g,
                                   cell.config.switch_below_fraction)
         if choice.tray is None:

@@ -9,7 +9,7 @@ import math
 from cellctl.bus import channels as ch
 from cellctl.controller.context import Cell
 from cellctl.controller.decisions import TRAYS, grasped_mass, other_tray, success
-from cellctl.controller.states.base import StateWork, Step
+from cellctl.controller.states.base import StateWork, Step, scales_settled
 from cellctl.msgs import grasp_result_t
 from cellctl.vision.patches import crop
 
@@ -23,16 +23,9 @@ class Weigh(StateWork):
         self.since = cell.clock.monotonic()
 
     def run(self, cell: Cell) -> Step | None:
-        scales = cell.devices.scales
-        fault = scales.fault()
-        if fault:
-            return Step("fault", fault)
-        if not scales.settled(cell.config.stable_readings):
-            limit = cell.config.timeouts.scale_settle_s
-            if cell.clock.monotonic() - self.since >= limit:
-                return Step("fault", f"scales not stable within {limit:g} s after the place: "
-                                     f"{scales.describe()}")
-            return None
+        ready, step = scales_settled(cell, self.since, "after the place")
+        if not ready:
+            return step
         return self._weigh(cell)
 
     def _weigh(self, cell: Cell) -> Step:
