@@ -28,10 +28,8 @@ unplug, silence, vanish, garbage, clear.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import random
-import select
 import threading
 import time
 from collections.abc import Callable
@@ -39,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cellctl.sim.emulators.pty import PtyPair, as_pty
+from cellctl.sim.emulators.served import ServedOnPty
 from firmware_bridge.scale.protocol import (
     LineFramer,
     ScaleParseError,
@@ -57,7 +56,7 @@ class ScaleState:
     overload: bool = False
 
 
-class AdScaleEmulator:
+class AdScaleEmulator(ServedOnPty):
     """Serves the A&D protocol on one pty; `poll()` for one step or `start()` for a thread."""
 
     def __init__(self, fd_or_path: int | str | Path | PtyPair,
@@ -85,8 +84,7 @@ class AdScaleEmulator:
         self._rng = random.Random(seed)
         self._framer = LineFramer()
         self._lock = threading.RLock()
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        super().__init__()
 
     @property
     def path(self) -> str:
@@ -224,43 +222,8 @@ class AdScaleEmulator:
 
     # --- thread ---------------------------------------------------------------------------
 
-    def start(self) -> AdScaleEmulator:
-        """Serve in a daemon thread until stop()."""
-        if self._thread is None:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self.serve, name=f"emu-{self.name}",
-                                            daemon=True)
-            self._thread.start()
-        return self
-
-    def serve(self) -> None:
-        """Serve until stop(); waits on the pty so an idle scale costs no CPU."""
-        while not self._stop.is_set():
-            fd = self.pty.fd
-            wait = 0.02 if not self.streaming else max(
-                0.0, min(0.02, self._next_stream - time.monotonic()))
-            if fd >= 0:
-                with contextlib.suppress(OSError, ValueError):
-                    select.select([fd], [], [], wait)
-            else:
-                self._stop.wait(wait)
-            try:
-                self.poll()
-            except Exception:  # the emulator must outlive any one bad exchange
-                log.exception("%s: emulator step failed", self.name)
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-
-    def close(self) -> None:
-        self.stop()
-        self.pty.close()
-
-    def __enter__(self) -> AdScaleEmulator:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def serve_wait_s(self) -> float:
+        """An idle scale sleeps 20 ms; a streaming one wakes for its next line."""
+        if not self.streaming:
+            return 0.02
+        return max(0.0, min(0.02, self._next_stream - time.monotonic()))

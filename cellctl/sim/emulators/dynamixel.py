@@ -37,16 +37,15 @@ overload: only a REBOOT does, as on the real servo).
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import random
-import select
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 from cellctl.sim.emulators.pty import PtyPair, as_pty
+from cellctl.sim.emulators.served import ServedOnPty
 from firmware_bridge.gripper import protocol as p
 
 log = logging.getLogger("sim.gripper")
@@ -56,7 +55,12 @@ def _noop() -> None:
     return None
 
 
-class DynamixelEmulator:
+class DynamixelEmulator(ServedOnPty):
+    """Serves Protocol 2.0 for one XM430 on a pty; `poll()` for one step or `start()` for a
+    thread that wakes on incoming bytes and every 5 ms to move the fingers."""
+
+    name = "gripper"
+
     def __init__(self, fd_or_path: int | str | Path | PtyPair,
                  on_close: Callable[[], None] = _noop, on_open: Callable[[], None] = _noop,
                  dxl_id: int = 1, *, speedup: float = 1.0, speed_dps: float = 270.0,
@@ -95,8 +99,7 @@ class DynamixelEmulator:
         self.closes = 0
         self.opens = 0
         self._lock = threading.RLock()
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        super().__init__()
 
     @property
     def path(self) -> str:
@@ -382,41 +385,3 @@ class DynamixelEmulator:
             raise ValueError(f"gripper emulator has no fault {fault!r} "
                              "(overload, crc, garbage, unplug, silence, vanish, clear)")
 
-    # --- thread -----------------------------------------------------------------------------
-
-    def start(self) -> DynamixelEmulator:
-        if self._thread is None:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self.serve, name="emu-gripper", daemon=True)
-            self._thread.start()
-        return self
-
-    def serve(self) -> None:
-        """Serve until stop(): wakes on incoming bytes, and every 5 ms to move the fingers."""
-        while not self._stop.is_set():
-            fd = self.pty.fd
-            if fd >= 0:
-                with contextlib.suppress(OSError, ValueError):
-                    select.select([fd], [], [], 0.005)
-            else:
-                self._stop.wait(0.005)
-            try:
-                self.poll()
-            except Exception:  # the emulator must outlive any one bad exchange
-                log.exception("gripper emulator step failed")
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-
-    def close(self) -> None:
-        self.stop()
-        self.pty.close()
-
-    def __enter__(self) -> DynamixelEmulator:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
