@@ -24,6 +24,7 @@ from cellctl.bus import channels as ch
 from cellctl.bus.health import Heartbeat, utime_now
 from cellctl.msgs import device_health_t, gantry_command_t, gantry_status_t
 from cellctl.notify import SystemdNotifier
+from firmware_bridge.freshness import FreshCommands, add_window_argument
 from firmware_bridge.gantry import cia402 as c
 from firmware_bridge.gantry.config import GantryConfig, load_gantry_config
 from firmware_bridge.gantry.driver import DriverError, GantryDriver
@@ -42,8 +43,10 @@ class GantryBridge:
 
     def __init__(self, bus: Bus, driver: GantryDriver, cfg: GantryConfig,
                  process: str = "gantry",
-                 channel_source: Callable[[], str | None] | None = None) -> None:
+                 channel_source: Callable[[], str | None] | None = None,
+                 fresh: FreshCommands | None = None) -> None:
         self.bus = bus
+        self.fresh = fresh or FreshCommands()
         self.channel_source = channel_source   # read again before every connection attempt
         self.driver = driver
         self.cfg = cfg
@@ -82,6 +85,12 @@ class GantryBridge:
         if key == self._last_key and msg.command != gantry_command_t.FAULT_RESET:
             return  # the same command again (a resend): already accepted, nothing to do
         self._last_key = key
+        # A STOP is obeyed however old: stopping is always safe, refusing one never is.
+        stale = "" if msg.command == gantry_command_t.STOP else self.fresh.check(msg.utime,
+                                                                                 msg.seq)
+        if stale:
+            self.refuse(msg, stale)
+            return
         if msg.command == gantry_command_t.FAULT_RESET:
             self.fault_reset(msg)
             return
@@ -360,6 +369,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bitrate", type=int, default=1_000_000)
     parser.add_argument("--nodes", default="", help="node ids of X,Y,Z (default: cell file)")
     parser.add_argument("--cell-file", default="", help="cell file (default: the built-in cell)")
+    add_window_argument(parser)
     parser.add_argument("--lcm-url", default=None, help="LCM URL (default: LCM_DEFAULT_URL)")
 
 
@@ -388,7 +398,8 @@ def build(args: argparse.Namespace) -> tuple[Bus, GantryBridge]:
         raise SystemExit("no CAN channel: give --channel or --run-file")
     bus = Bus(args.lcm_url)
     return bus, GantryBridge(bus, GantryDriver(channel, cfg, args.bitrate), cfg,
-                             channel_source=source)
+                             channel_source=source,
+                             fresh=FreshCommands(args.command_window_s))
 
 
 def run(args: argparse.Namespace) -> int:

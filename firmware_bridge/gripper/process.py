@@ -29,6 +29,7 @@ from cellctl.bus.health import Heartbeat, utime_now
 from cellctl.msgs import device_health_t, gripper_command_t, gripper_status_t
 from cellctl.notify import SystemdNotifier
 from firmware_bridge import add_port_arguments, port_resolver
+from firmware_bridge.freshness import FreshCommands, add_window_argument
 from firmware_bridge.gripper import protocol as p
 from firmware_bridge.gripper.driver import GripperDriver, GripperReading
 
@@ -47,8 +48,9 @@ class GripperBridge:
     def __init__(self, bus: Bus, driver: GripperDriver, *, rate_hz: float = 20.0,
                  open_deg: float = 90.0, closed_deg: float = 0.0,
                  close_current_ma: float = 150.0, open_current_ma: float = 400.0,
-                 auto_reboot: bool = False) -> None:
+                 auto_reboot: bool = False, fresh: FreshCommands | None = None) -> None:
         self.bus = bus
+        self.fresh = fresh or FreshCommands()
         self.driver = driver
         self.period_s = 1.0 / rate_hz
         self.open_deg = open_deg
@@ -74,15 +76,19 @@ class GripperBridge:
         if words is None:
             self.bus.reject(channel, f"unknown gripper command {msg.command}")
             return
+        stale = self.fresh.check(msg.utime, msg.seq)
+        if stale:
+            self.bus.reject(channel, f"gripper {words} (seq {msg.seq}) refused: {stale}")
+            return
         if not self.driver.ensure_link():
             self.bus.reject(channel, f"gripper {words} (seq {msg.seq}) refused: no link "
                                      f"({self.driver.link_reason})")
             return
         if msg.command == gripper_command_t.REBOOT:
             ok = self.driver.reboot()
-            fresh = self.driver.read() if ok else GripperReading()
-            if fresh.ok:
-                self.reading = fresh
+            after = self.driver.read() if ok else GripperReading()
+            if after.ok:
+                self.reading = after
             self.intent = None  # the servo holds where it is; its state follows its position
         elif msg.command == gripper_command_t.TORQUE_OFF:
             ok = self.driver.torque_off()
@@ -215,6 +221,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="how long to wait for a status packet")
     parser.add_argument("--auto-reboot", action="store_true",
                         help="reboot the servo by itself on a hardware error")
+    add_window_argument(parser)
     parser.add_argument("--lcm-url", default=None, help="LCM URL (default: LCM_DEFAULT_URL)")
 
 
@@ -224,7 +231,8 @@ def run(args: argparse.Namespace) -> int:
     bus = Bus(args.lcm_url)
     bridge = GripperBridge(bus, driver, rate_hz=args.rate, open_deg=args.open_deg,
                            closed_deg=args.closed_deg, close_current_ma=args.close_current,
-                           open_current_ma=args.open_current, auto_reboot=args.auto_reboot)
+                           open_current_ma=args.open_current, auto_reboot=args.auto_reboot,
+                           fresh=FreshCommands(args.command_window_s))
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

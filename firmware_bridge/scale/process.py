@@ -26,6 +26,7 @@ from cellctl.bus.health import Heartbeat, utime_now
 from cellctl.msgs import device_health_t, scale_command_t, scale_reading_t
 from cellctl.notify import SystemdNotifier
 from firmware_bridge import add_port_arguments, port_resolver
+from firmware_bridge.freshness import FreshCommands, add_window_argument
 from firmware_bridge.scale.driver import (
     ERROR,
     NO_LINK,
@@ -49,10 +50,11 @@ class ScaleBridge:
     """Maps one ScaleDriver onto LCM; `step()` does one pass, `run()` loops until stopped."""
 
     def __init__(self, bus: Bus, driver: ScaleDriver, scale_id: str, rate_hz: float = 10.0,
-                 ) -> None:
+                 fresh: FreshCommands | None = None) -> None:
         if scale_id not in SCALE_READING:
             raise ValueError(f"scale id must be one of {sorted(SCALE_READING)}, got {scale_id!r}")
         self.bus = bus
+        self.fresh = fresh or FreshCommands()
         self.driver = driver
         self.scale_id = scale_id
         self.period_s = 1.0 / rate_hz
@@ -67,6 +69,11 @@ class ScaleBridge:
         if msg.scale_id and msg.scale_id != self.scale_id:
             self.bus.reject(channel, f"command for scale {msg.scale_id!r} on scale "
                                      f"{self.scale_id!r}'s channel")
+            return
+        stale = self.fresh.check(msg.utime, msg.seq)
+        if stale:
+            self.bus.reject(channel, f"scale {self.scale_id} command {msg.command} "
+                                     f"(seq {msg.seq}) refused: {stale}")
             return
         if msg.command == scale_command_t.STREAM_ON:
             self.driver.set_mode("stream")
@@ -153,6 +160,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=10.0, help="publish rate, Hz")
     parser.add_argument("--silence-timeout", type=float, default=1.0,
                         help="seconds without a line before the link counts as lost")
+    add_window_argument(parser)
     parser.add_argument("--lcm-url", default=None, help="LCM URL (default: LCM_DEFAULT_URL)")
 
 
@@ -163,7 +171,8 @@ def run(args: argparse.Namespace) -> int:
     driver = ScaleDriver(port_resolver(args), settings=settings, mode=args.mode,
                          poll_hz=args.rate, silence_timeout_s=args.silence_timeout)
     bus = Bus(args.lcm_url)
-    bridge = ScaleBridge(bus, driver, args.scale_id, rate_hz=args.rate)
+    bridge = ScaleBridge(bus, driver, args.scale_id, rate_hz=args.rate,
+                         fresh=FreshCommands(args.command_window_s))
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

@@ -13,6 +13,7 @@ from gantry_rig import GantryRig
 
 from cellctl.bus import Bus
 from cellctl.bus import channels as ch
+from cellctl.bus.health import utime_now
 from cellctl.msgs import gantry_command_t, gantry_status_t
 from firmware_bridge.gantry import cia402 as c
 from firmware_bridge.gantry.driver import GantryDriver
@@ -55,6 +56,7 @@ class Harness:
                 speed: float = math.nan) -> int:
         self.seq += 1
         msg = gantry_command_t()
+        msg.utime = utime_now()
         msg.seq, msg.command, msg.x_mm, msg.y_mm, msg.z_mm, msg.speed_mm_s = (
             self.seq, command, x, y, z, speed)
         self.bus.publish(ch.GANTRY_COMMAND, msg)
@@ -212,3 +214,40 @@ def test_reconnects_when_the_adapter_comes_back(tmp_path):
     finally:
         h.close()
         rig.close()
+
+
+def test_replayed_commands_move_nothing(harness):
+    """A stock lcm-logplayer replay reaches the bridge directly, past the controller."""
+    recorded: list[bytes] = []
+    harness.bus.subscribe_raw(ch.GANTRY_COMMAND, lambda _c, data: recorded.append(bytes(data)))
+    seq = harness.command(gantry_command_t.MOVE, 300.0, 200.0, 250.0)
+    assert harness.spin(harness.done(seq))
+    seq = harness.command(gantry_command_t.MOVE, 400.0, 250.0, 250.0)
+    assert harness.spin(harness.done(seq))
+    here = harness.rig.drives.position_mm()
+    assert len(recorded) == 2
+    log = list(recorded)                             # what was recorded of the live run
+
+    for data in log:                                 # replayed at once: already accepted
+        harness.bus.publish_raw(ch.GANTRY_COMMAND, data)
+    harness.spin(lambda s: False, timeout_s=0.3)
+    assert harness.rig.drives.position_mm() == pytest.approx(here)
+    assert harness.bus.rejected == 2 and "replayed" in harness.bus.last_rejection
+
+    harness.bridge.fresh.wall = lambda: time.time() + 86400.0   # the next day
+    for data in log:
+        harness.bus.publish_raw(ch.GANTRY_COMMAND, data)
+    harness.spin(lambda s: False, timeout_s=0.3)
+    assert harness.rig.drives.position_mm() == pytest.approx(here)
+    assert harness.bus.rejected == 4 and "outside the 5 s window" in harness.bus.last_rejection
+
+
+def test_a_stale_stop_is_still_obeyed(harness):
+    seq = harness.command(gantry_command_t.MOVE, 1200.0, 500.0, 250.0)
+    assert harness.spin(lambda s: s.state == gantry_status_t.MOVING)
+    stop = gantry_command_t()
+    stop.utime, stop.seq, stop.command = 1, seq + 1, gantry_command_t.STOP   # decades old
+    harness.bus.publish(ch.GANTRY_COMMAND, stop)
+    assert harness.spin(lambda s: s.state != gantry_status_t.MOVING)
+    harness.spin(lambda s: False, timeout_s=0.3)
+    assert harness.rig.drives.position_mm()[0] < 1199.0

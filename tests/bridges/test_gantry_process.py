@@ -14,6 +14,7 @@ from gantry_rig import GantryRig
 
 from cellctl.bus import Bus
 from cellctl.bus import channels as ch
+from cellctl.bus.health import utime_now
 from cellctl.msgs import device_health_t, gantry_command_t, gantry_status_t
 
 pytestmark = pytest.mark.hub
@@ -45,6 +46,7 @@ def test_bridge_process_moves_survives_garbage_and_stops_on_sigterm(hub, tmp_pat
         rig.pty.inject_garbage(b"\x00\xff\xfegarbage\rt7FF1AA\rT1\r")
         bus.publish_raw(ch.GANTRY_COMMAND, b"\x01\x02 not a command")
         msg = gantry_command_t()
+        msg.utime = utime_now()
         msg.seq, msg.command, msg.x_mm, msg.y_mm, msg.z_mm = 1, gantry_command_t.MOVE, 300, 200, 250
         msg.speed_mm_s = math.nan
         bus.publish(ch.GANTRY_COMMAND, msg)

@@ -12,6 +12,7 @@ import pytest
 
 from cellctl.bus import Bus
 from cellctl.bus.channels import GRIPPER_COMMAND, GRIPPER_STATUS, health
+from cellctl.bus.health import utime_now
 from cellctl.msgs import device_health_t, gripper_command_t, gripper_status_t
 from cellctl.sim.emulators.dynamixel import DynamixelEmulator
 from firmware_bridge.gripper import protocol as p
@@ -52,6 +53,7 @@ class Rig:
                 current_ma: float = math.nan) -> int:
         self.seq += 1
         msg = gripper_command_t()
+        msg.utime = utime_now()
         msg.seq = self.seq
         msg.command = command
         msg.goal_position_deg = goal_deg
@@ -197,3 +199,24 @@ def test_torque_off_and_unknown_command(rig: Rig) -> None:
     assert "unknown gripper command 42" in rig.bus.last_rejection
     seq = rig.command(gripper_command_t.CLOSE)  # enables torque again by itself
     assert rig.spin(2.0, until=rig.done(seq, S.CLOSED)).torque_enabled
+
+
+def test_stale_and_replayed_commands_are_refused(rig: Rig) -> None:
+    rig.spin(2.0, until=lambda m: m.state == S.OPEN)
+    stale = gripper_command_t()
+    stale.utime, stale.seq, stale.command = utime_now() - 3_600_000_000, 7, gripper_command_t.CLOSE
+    stale.goal_position_deg = stale.goal_current_ma = math.nan
+    rig.bus.publish(GRIPPER_COMMAND, stale)
+    rig.spin(0.3)
+    assert rig.events == [] and "outside the 5 s window" in rig.bus.last_rejection
+
+    recorded: list[bytes] = []
+    rig.bus.subscribe_raw(GRIPPER_COMMAND, lambda _c, data: recorded.append(bytes(data)))
+    seq = rig.command(gripper_command_t.CLOSE)
+    rig.spin(2.0, until=rig.done(seq, S.CLOSED))
+    seq = rig.command(gripper_command_t.OPEN)
+    rig.spin(2.0, until=rig.done(seq, S.OPEN))
+    assert rig.events == ["close", "open"]
+    rig.bus.publish_raw(GRIPPER_COMMAND, recorded[0])      # the CLOSE again, within the window
+    rig.spin(0.3)
+    assert rig.events == ["close", "open"] and "replayed" in rig.bus.last_rejection

@@ -14,6 +14,7 @@ import pytest
 
 from cellctl.bus import Bus
 from cellctl.bus.channels import GRIPPER_COMMAND, GRIPPER_STATUS, health
+from cellctl.bus.health import utime_now
 from cellctl.msgs import device_health_t, gripper_command_t, gripper_status_t
 from cellctl.sim.emulators.dynamixel import DynamixelEmulator
 
@@ -33,6 +34,7 @@ def wait_for(bus: Bus, proc: subprocess.Popen, what: str, predicate, timeout_s: 
 
 def command(bus: Bus, seq: int, kind: int) -> int:
     msg = gripper_command_t()
+    msg.utime = utime_now()
     msg.seq = seq
     msg.command = kind
     msg.goal_position_deg = math.nan

@@ -13,6 +13,7 @@ import pytest
 
 from cellctl.bus import Bus
 from cellctl.bus.channels import SCALE_COMMAND, SCALE_READING, health
+from cellctl.bus.health import utime_now
 from cellctl.msgs import device_health_t, scale_command_t, scale_reading_t
 from cellctl.sim.emulators.ad_scale import AdScaleEmulator, ScaleState
 from firmware_bridge import port_from_run_file
@@ -57,6 +58,7 @@ class Rig:
 
     def command(self, command: int, scale_id: str = "a") -> None:
         msg = scale_command_t()
+        msg.utime = utime_now()
         msg.scale_id = scale_id
         msg.command = command
         self.bus.publish(SCALE_COMMAND["a"], msg)
@@ -214,3 +216,13 @@ def test_port_from_run_file(tmp_path: Path) -> None:
     # the layout `cellctl sim run` writes (cellctl/sim/runfile.py)
     run.write_text(json.dumps({"pid": 1, "ports": {"scale_b": "/tmp/cell/scale_b"}}))
     assert port_from_run_file(run, "scale_b") == "/tmp/cell/scale_b"
+
+
+def test_a_stale_tare_is_refused(rig: Rig) -> None:
+    rig.spin(2.0, until=is_stable(120))
+    msg = scale_command_t()
+    msg.utime, msg.scale_id, msg.command = 1, "a", scale_command_t.TARE
+    rig.bus.publish(SCALE_COMMAND["a"], msg)
+    rig.spin(0.3)
+    assert rig.bridge.commands_done == 0 and "outside the 5 s window" in rig.bus.last_rejection
+    assert rig.readings[-1].mass_g == 120

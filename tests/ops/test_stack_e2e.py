@@ -1,7 +1,4 @@
-"""The soak and replay protection on the whole simulated stack (separate processes, TCP hub).
-
-Skipped with the reason while a piece of the stack is not written yet.
-"""
+"""The soak and replay protection on the whole simulated stack (separate processes, TCP hub)."""
 
 from __future__ import annotations
 
@@ -11,10 +8,13 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from cellctl.bus import channels
+from cellctl.ops.logger import log_files
+from firmware_bridge.freshness import DEFAULT_WINDOW_S
 
 pytestmark = [pytest.mark.hub, pytest.mark.slow]
 
@@ -39,7 +39,6 @@ def test_a_short_soak_with_faults_loses_nothing(tmp_path):
 def test_replaying_a_recorded_run_onto_the_live_bus_moves_nothing(tmp_path):
     """Record a run (START, cycles, STOP) with the logger; restart the cell; replay."""
     from cellctl.launcher import Cell
-    from cellctl.ops import replay as replay_mod
     from cellctl.ops.soak import SOAK_PROCESSES, Soak
 
     env = {"CELLCTL_DB": str(tmp_path / "samples.db"), "CELLCTL_SIM_SPEEDUP": "50"}
@@ -55,6 +54,7 @@ def test_replaying_a_recorded_run_onto_the_live_bus_moves_nothing(tmp_path):
         time.sleep(0.5)
         logger.send_signal(signal.SIGTERM)
         logger.wait(timeout=10)
+        recorded_until = time.time()
         grasps_before = soak.result.cycles
 
     # the report, from the log alone, agrees with what the soak saw live
@@ -72,18 +72,29 @@ def test_replaying_a_recorded_run_onto_the_live_bus_moves_nothing(tmp_path):
     with Cell(sim=True, env=env, only=SOAK_PROCESSES, workdir=tmp_path, health_timeout_s=60,
               quiet=True) as cell:
         from cellctl.bus import Bus
-        from cellctl.msgs import cell_state_t, gantry_status_t, sim_truth_t
+        from cellctl.msgs import cell_state_t, device_health_t, gantry_status_t, sim_truth_t
 
         bus = Bus(cell.url)
         states, gantry, truth = [], [], []
         bus.subscribe(channels.CELL_STATE, cell_state_t, lambda c, m: states.append(m))
         bus.subscribe(channels.GANTRY_STATUS, gantry_status_t, lambda c, m: gantry.append(m))
         bus.subscribe(channels.SIM_TRUTH, sim_truth_t, lambda c, m: truth.append(m))
+        gantry_health: list[device_health_t] = []
+        bus.subscribe(channels.health("gantry"), device_health_t,
+                      lambda c, m: gantry_health.append(m))
         bus.drain(1.0)
+        # Stock lcm-logplayer, every channel: the device commands reach the bridges directly,
+        # and only the bridges' own freshness check stands between them and the motors.
+        wait_s = recorded_until + DEFAULT_WINDOW_S + 0.5 - time.time()
+        if wait_s > 0:
+            time.sleep(wait_s)
         started_us = int(time.time() * 1e6)
-        sent = replay_mod.replay([log_dir], cell.url, speed=4.0,
-                                 skip=replay_mod.DEVICE_COMMANDS)
-        assert sent > 0
+        files = log_files(log_dir)
+        assert files
+        for path in files:
+            subprocess.run([str(Path(sys.executable).parent / "lcm-logplayer"), "-s", "4",
+                            "-l", cell.url, str(path)], check=True, timeout=120,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         bus.drain(3.0)
         # replayed messages carry yesterday's utime; the live ones are from now on
         live_states = [s for s in states if s.utime >= started_us]
@@ -96,5 +107,8 @@ def test_replaying_a_recorded_run_onto_the_live_bus_moves_nothing(tmp_path):
         assert live_states[-1].rejected_messages > 0, \
             "the controller did not count the replayed commands as rejected"
         assert all(g.state != gantry_status_t.MOVING for g in live_gantry), "the gantry moved"
+        live_health = [h for h in gantry_health if h.utime >= started_us]
+        assert live_health and live_health[-1].rejected_messages > 0, \
+            "the gantry bridge did not refuse the replayed moves"
         if live_truth:
             assert live_truth[-1].grasps == 0, "the simulated plant saw a grasp"

@@ -15,6 +15,7 @@ import pytest
 
 from cellctl.bus import Bus
 from cellctl.bus import channels as ch
+from cellctl.bus.health import utime_now
 from cellctl.msgs import (
     gantry_command_t,
     gantry_status_t,
@@ -87,6 +88,7 @@ class Cell:
         self.seq += 1
         seq = self.seq
         msg = gantry_command_t()
+        msg.utime = utime_now()
         msg.seq, msg.command, msg.x_mm, msg.y_mm, msg.z_mm = seq, gantry_command_t.MOVE, x, y, z
         msg.speed_mm_s = float("nan")
         self.bus.publish(ch.GANTRY_COMMAND, msg)
@@ -101,6 +103,7 @@ class Cell:
         self.seq += 1
         seq = self.seq
         msg = gripper_command_t()
+        msg.utime = utime_now()
         msg.seq, msg.command = seq, command
         msg.goal_position_deg = msg.goal_current_ma = float("nan")
         self.bus.publish(ch.GRIPPER_COMMAND, msg)
