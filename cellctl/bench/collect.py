@@ -3,6 +3,10 @@
 Runs the same stack as `cellctl collect` (simulator, bridges, controller as separate
 processes over the TCP hub on loopback) with the simulated motion sped up, warms up for
 a few cycles, then times the next N. The paper's real cell: 12.5 s per cycle.
+
+It also prints where a timed cycle's time goes: the time per cycle in each controller
+state, from the controller's own timestamps on `cell_state_t` (published on every
+transition), with how many times a cycle enters the state (CAPTURE and FILL repeat).
 """
 
 from __future__ import annotations
@@ -15,7 +19,9 @@ import time
 from pathlib import Path
 
 from cellctl.bus import Bus
+from cellctl.bus import channels as ch
 from cellctl.data.store import SampleStore
+from cellctl.msgs import cell_state_t
 from cellctl.ops.collect import COLLECT_PROCESSES, cell_env
 from cellctl.ops.session import CellSession, SessionError
 
@@ -38,9 +44,22 @@ def run(args: argparse.Namespace) -> int:
         env = cell_env(db, 0, args.speedup, work / "state")
         with Cell(sim=True, food=args.food, env=env, only=COLLECT_PROCESSES, workdir=work,
                   quiet=True) as cell:
-            session = CellSession(Bus(cell.url), sender="cellctl-bench")
+            bus = Bus(cell.url)
+            session = CellSession(bus, sender="cellctl-bench")
             stamps: list[float] = []
-            session.on_grasp = lambda _msg: stamps.append(time.monotonic())
+            grasp_utimes: list[int] = []
+            changes: list[tuple[int, str]] = []
+
+            def on_grasp(msg) -> None:
+                stamps.append(time.monotonic())
+                grasp_utimes.append(int(msg.utime))
+
+            def on_state(_channel: str, msg: cell_state_t) -> None:
+                if not changes or changes[-1][1] != msg.state:
+                    changes.append((int(msg.utime), msg.state))
+
+            session.on_grasp = on_grasp
+            bus.subscribe(ch.CELL_STATE, cell_state_t, on_state)
             try:
                 session.start("collect", total)
             except SessionError as exc:
@@ -65,9 +84,37 @@ def run(args: argparse.Namespace) -> int:
           f"({1 / cycles_per_s:.2f} s per cycle; paper's real cell 12.5 s), motion sped up "
           f"{args.speedup:g}x, {stored} samples stored, load average {load:.1f} on "
           f"{os.cpu_count()} CPUs")
+    per_state = state_breakdown(changes, grasp_utimes[args.warmup], grasp_utimes[-1],
+                                len(timed) - 1)
+    print("per cycle: " + ", ".join(
+        f"{name} {ms:.0f} ms" + (f" ({visits:.1f} x {ms / visits:.0f} ms)" if visits > 1.05 else "")
+        for name, (ms, visits) in per_state.items()))
     figures = {"cycles_per_s": round(cycles_per_s, 3), "cycles": len(timed) - 1,
-               "speedup": args.speedup, "samples_stored": stored, "load_avg_1min": load}
+               "speedup": args.speedup, "samples_stored": stored, "load_avg_1min": load,
+               "per_state_ms": {name: round(ms, 1) for name, (ms, _) in per_state.items()},
+               "per_state_visits": {name: round(v, 2) for name, (_, v) in per_state.items()}}
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(figures, indent=1) + "\n")
     return 0
+
+
+def state_breakdown(changes: list[tuple[int, str]], start_utime: int, end_utime: int,
+                    cycles: int) -> dict[str, tuple[float, float]]:
+    """Per state: (milliseconds per cycle, entries per cycle) over the `cycles` cycles whose
+    grasps were announced after `start_utime` up to `end_utime`: from the transition that
+    follows the first announcement (leaving WEIGH) to the one that follows the last."""
+    after = [t for t, _ in changes if t >= start_utime]
+    closing = [t for t, _ in changes if t >= end_utime]
+    if not after or not closing:
+        return {}
+    begin, end = after[0], closing[0]
+    totals: dict[str, float] = {}
+    visits: dict[str, int] = {}
+    for (t0, state), (t1, _next) in zip(changes, changes[1:], strict=False):
+        if t0 < begin or t1 > end:
+            continue
+        totals[state] = totals.get(state, 0.0) + (t1 - t0) / 1e3
+        visits[state] = visits.get(state, 0) + 1
+    n = max(cycles, 1)
+    return {state: (totals[state] / n, visits[state] / n) for state in totals}

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import select
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -42,21 +43,43 @@ class Bus:
     def __init__(self, url: str | None = None) -> None:
         self.url = url if url is not None else os.environ.get("LCM_DEFAULT_URL", "")
         self._lcm = lcm.LCM(self.url) if self.url else lcm.LCM()
+        self._tcp = self.url.startswith("tcpq")
         self._publish_lock = threading.Lock()
+        self._no_delay()
         self.rejected = 0
         self.received = 0
         self.published = 0
         self.last_rejection = ""
 
+    def _no_delay(self) -> None:
+        """TCP_NODELAY on the tcpq socket; set on every publish, since a reconnect opens a
+        new socket (one setsockopt, a microsecond).
+
+        LCM's tcpq client writes every message as five small send() calls and sets no
+        socket option: with Nagle's algorithm on, the later pieces wait for the hub to
+        acknowledge the first, and a delayed ACK makes that up to 40 ms per message.
+        """
+        if not self._tcp:
+            return
+        fd = self._lcm.fileno()
+        if fd < 0:
+            return
+        try:
+            sock = socket.socket(fileno=fd)
+            try:
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            finally:
+                sock.detach()   # the descriptor stays LCM's
+        except OSError as exc:
+            log.debug("could not set TCP_NODELAY on the LCM socket: %s", exc)
+
     def publish(self, channel: str, msg: LcmMessage) -> None:
-        data = msg.encode()
-        with self._publish_lock:
-            self._lcm.publish(channel, data)
-        self.published += 1
+        self.publish_raw(channel, msg.encode())
 
     def publish_raw(self, channel: str, data: bytes) -> None:
         with self._publish_lock:
             self._lcm.publish(channel, data)
+            self._no_delay()
         self.published += 1
 
     def subscribe(

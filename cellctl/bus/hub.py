@@ -1,7 +1,13 @@
-"""The LCM TCP hub (`lcm.lcm.TCPService` from the lcm wheel's lcm.jar), bound to loopback use.
+"""The LCM TCP hub, bound to loopback use.
 
 Clients connect with `tcpq://127.0.0.1:PORT`. This keeps development, demos and
 tests off the machine's network: nothing is multicast.
+
+The hub is `cellctl.bus.tcphub` (Python, the same tcpq protocol, TCP_NODELAY, one write
+per message, listening on 127.0.0.1 only). `Hub(kind="java")` or CELLCTL_HUB=java runs
+`lcm.lcm.TCPService` from the lcm wheel's lcm.jar instead, as before: it relays each
+message as five writes with Nagle's algorithm on, which costs up to 40 ms per message
+whenever the receiver delays its ACK (see `tcphub`).
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ import shutil
 import signal
 import socket
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -67,8 +74,11 @@ def _die_with_parent() -> None:
 class Hub:
     """A TCP hub child process; use as a context manager."""
 
-    def __init__(self, port: int | None = None) -> None:
+    def __init__(self, port: int | None = None, kind: str | None = None) -> None:
         self.port = port or free_port()
+        self.kind = kind or os.environ.get("CELLCTL_HUB", "python")
+        if self.kind not in ("python", "java"):
+            raise ValueError(f"hub kind {self.kind!r}: python or java")
         self.proc: subprocess.Popen[bytes] | None = None
 
     @property
@@ -76,12 +86,15 @@ class Hub:
         return f"tcpq://127.0.0.1:{self.port}"
 
     def start(self) -> Hub:
-        cmd = [java_binary(), "-Xmx256m", "-cp", str(lcm_jar()), "lcm.lcm.TCPService",
-               str(self.port)]
+        if self.kind == "java":
+            cmd = [java_binary(), "-Xmx256m", "-cp", str(lcm_jar()), "lcm.lcm.TCPService",
+                   str(self.port)]
+        else:
+            cmd = [sys.executable, "-m", "cellctl.bus.tcphub", str(self.port)]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                      start_new_session=True, preexec_fn=_die_with_parent)
         wait_for_port(self.port)
-        log.info("LCM TCP hub listening on %s", self.url)
+        log.info("LCM TCP hub (%s) listening on %s", self.kind, self.url)
         return self
 
     def stop(self) -> None:

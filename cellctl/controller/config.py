@@ -347,6 +347,26 @@ def parse_controller(data: dict[str, Any], source: str = "controller.toml") -> C
     return cfg
 
 
-def load_controller(path: str | Path | None = None) -> ControllerConfig:
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_controller(path: str | Path | None = None,
+                    overlay: str | Path | None = None) -> ControllerConfig:
+    """The settings of `path` (default: the packaged controller.toml), with the tables and
+    keys of `overlay` on top (e.g. the simulated cell's faster settle time, written by
+    `cellctl collect` / `bench collect` for their speed-up); both are validated as one."""
     path = Path(path) if path else DEFAULT_CONTROLLER
-    return parse_controller(_read(path), path.name)
+    data = _read(path)
+    source = path.name
+    if overlay:
+        overlay = Path(overlay)
+        data = _merge(data, _read(overlay))
+        source = f"{path.name} + {overlay.name}"
+    return parse_controller(data, source)

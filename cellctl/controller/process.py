@@ -23,6 +23,8 @@ from cellctl.notify import SystemdNotifier
 
 log = logging.getLogger("controller")
 
+MAX_RUSHED_TICKS = 8     # ticks in a row without waiting, each after a transition
+
 
 def default_state_dir() -> Path:
     if os.environ.get("CELLCTL_STATE_DIR"):
@@ -34,6 +36,9 @@ def default_state_dir() -> Path:
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--url", default=None, help="LCM URL (default: $LCM_DEFAULT_URL)")
     parser.add_argument("--config", default=None, help="controller.toml (default: packaged)")
+    parser.add_argument("--overlay", default=None,
+                        help="a TOML file whose keys override the config's (default: "
+                             "$CELLCTL_CONTROLLER_OVERLAY; the simulated cell's settings)")
     parser.add_argument("--cell", default=None, help="cell.toml geometry (default: packaged)")
     parser.add_argument("--store", default=None,
                         help="sample store (default: $CELLCTL_DATA_DIR/samples.db or the state "
@@ -53,7 +58,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 class ControllerProcess:
     def __init__(self, args: argparse.Namespace) -> None:
-        config = load_controller(args.config)
+        overlay = (getattr(args, "overlay", None) or os.environ.get("CELLCTL_CONTROLLER_OVERLAY")
+                   or None)
+        config = load_controller(args.config, overlay)
+        if overlay:
+            log.info("controller settings overridden by %s", overlay)
         if args.food:
             import dataclasses
 
@@ -93,9 +102,19 @@ class ControllerProcess:
                 return 2
             c.commands.start(self.args.mode, self.args.cycles, "started from the command line")
         last_status = ""
+        wait, rushed = self.tick_s, 0
         while self.running:
-            self.bus.drain(self.tick_s)
+            # Wake on the next message (a device's status, a frame, a command) or after a
+            # tick. After a transition the next tick comes at once, once whatever has
+            # arrived meanwhile is handled (an ESTOP included): a state that can decide at
+            # once (FILL after CAPTURE, PICK after PLAN) does not wait for the next message.
+            # At most MAX_RUSHED_TICKS in a row, so a machine that kept on transitioning
+            # could not spin the CPU.
+            self.bus.drain(wait)
+            before = c.fsm.transitions
             c.tick()
+            rushed = rushed + 1 if c.fsm.transitions != before else 0
+            wait = 0.0 if 0 < rushed <= MAX_RUSHED_TICKS else self.tick_s
             health = device_health_t.FAULT if c.state in ("FAULT", "ESTOP") else device_health_t.OK
             self.heartbeat.set(health, f"{c.state}: {c.fsm.reason}"[:200])
             self.heartbeat.tick()

@@ -45,9 +45,34 @@ class CollectResult:
         return len(self.grasps) / self.wall_s if self.wall_s > 0 else 0.0
 
 
+# The simulated cell's plant runs `speedup` times faster than wall time, so a wait for a
+# physical process (food falling onto the scale pan after the release) is that much
+# shorter in wall time. Never below one line period of the simulated scale stream (100 Hz),
+# so a line already on its way at the release cannot count as settled.
+SIM_SETTLE_FLOOR_S = 0.01
+
+
+def sim_controller_overlay(speedup: float, state_dir: Path) -> Path:
+    """Write the controller settings of a simulated cell at `speedup`; return the file.
+
+    Only `[weigh] settle_min_s` changes: the hardware value (controller.toml, 0.2 s) in
+    simulated seconds. Everything else, timeouts and every safety check included, is the
+    line's configuration."""
+    from cellctl.controller.config import load_controller
+
+    hardware = load_controller().settle_min_s
+    settle = max(hardware / max(speedup, 1.0), SIM_SETTLE_FLOOR_S)
+    state_dir.mkdir(parents=True, exist_ok=True)
+    path = state_dir / "controller-sim.toml"
+    path.write_text(f"# written by cellctl for a simulated cell at speed-up {speedup:g}\n"
+                    f"[weigh]\nsettle_min_s = {settle:.4f}   # {hardware:g} s simulated\n")
+    return path
+
+
 def cell_env(db: Path, seed: int, speedup: float, state_dir: Path) -> dict[str, str]:
     return {"CELLCTL_DB": str(db), "CELLCTL_SIM_SEED": str(seed),
-            "CELLCTL_SIM_SPEEDUP": f"{speedup:g}", "CELLCTL_STATE_DIR": str(state_dir)}
+            "CELLCTL_SIM_SPEEDUP": f"{speedup:g}", "CELLCTL_STATE_DIR": str(state_dir),
+            "CELLCTL_CONTROLLER_OVERLAY": str(sim_controller_overlay(speedup, state_dir))}
 
 
 def drive_collection(session: CellSession, food: str, samples: int, store_count,

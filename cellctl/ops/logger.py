@@ -97,9 +97,16 @@ def run(args: argparse.Namespace) -> int:
             files = log_files(args.dir)
             current = files[-1] if files else None
             prune(args.dir, int(args.keep_mb * 1e6), protect=current)
-            if current is not None:
+            size = current.stat().st_size if current is not None else 0
+            if current is not None and (size > 0 or len(files) > 1):
                 beat.set(device_health_t.OK, f"writing {current.name} "
-                         f"({current.stat().st_size / 1e6:.1f} MB, {len(files)} files)")
+                         f"({size / 1e6:.1f} MB, {len(files)} files)")
+            elif current is not None:
+                # lcm-logger opens its file before it subscribes: OK only once it has
+                # recorded something (this heartbeat, at the latest), so that nothing
+                # published after an OK is missed
+                beat.set(device_health_t.STARTING, f"lcm-logger opened {current.name}, "
+                                                   "waiting for its first event")
             else:
                 beat.set(device_health_t.STARTING, "waiting for lcm-logger to open its file")
             beat.tick()

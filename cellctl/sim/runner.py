@@ -32,6 +32,7 @@ import contextlib
 import logging
 import math
 import os
+import select
 import signal
 import threading
 import time
@@ -51,6 +52,14 @@ from firmware_bridge.gantry.config import GantryConfig, load_gantry_config
 log = logging.getLogger("sim")
 
 TRUTH_PERIOD_S = 0.5
+# The simulated scales stream 10 lines per *simulated* second (an A&D EK-i/EW-i in stream
+# mode), so with the motion sped up they stream faster in wall time, as everything else in
+# the plant does; capped at 100 lines per wall second (2 per simulated second at a
+# speed-up of 50, slower than the real scale) to bound the bus and CPU load.
+IDLE_PERIOD_S = 0.005      # the loop's period when nothing moves
+MOVING_PERIOD_S = 0.001    # ... and while a gantry axis moves
+SCALE_STREAM_HZ = 10.0
+SCALE_MAX_WALL_HZ = 100.0
 MAX_ORACLE_POINTS = 200_000
 DEVICES = ("scale_a", "scale_b", "gripper", "gantry", "camera")
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -160,7 +169,8 @@ class SimRunner:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         for tray, name in enumerate(("scale_a", "scale_b")):
             emu = AdScaleEmulator(self.run_dir / name, read_state=self._scale_reader(tray),
-                                  seed=self.seed + tray, name=name)
+                                  stream_hz=self.scale_stream_hz(), seed=self.seed + tray,
+                                  name=name)
             self.scales.append(emu.start())
         self.gripper = DynamixelEmulator(self.run_dir / "gripper", on_close=self._on_close,
                                          on_open=self._on_open, speedup=self.clock.speedup,
@@ -214,6 +224,10 @@ class SimRunner:
                     leftover.unlink()
             self.run_dir.rmdir()
         log.info("simulated cell stopped; run file and device links removed")
+
+    def scale_stream_hz(self) -> float:
+        """Lines per wall second of the simulated scales in stream mode."""
+        return max(SCALE_STREAM_HZ, min(SCALE_STREAM_HZ * self.clock.speedup, SCALE_MAX_WALL_HZ))
 
     # --- the plant behind the wires -----------------------------------------------------
     def _scale_reader(self, tray: int):
@@ -361,6 +375,22 @@ class SimRunner:
         self._gantry_fault_until = 0.0
 
     # --- the loop body ----------------------------------------------------------------
+    def wait(self, bus: Bus) -> None:
+        """Until the next step: a message, a drive taking a new set-point, or a period
+        (IDLE_PERIOD_S; MOVING_PERIOD_S while an axis moves, so that the simulated motion
+        ends, and is reported, within a millisecond of when it should)."""
+        fds = [bus.fileno()]
+        if self.drives is not None:
+            fds.append(self.drives.wake_fileno())
+        moving = self.drives is not None and self.drives.moving
+        try:
+            ready, _, _ = select.select(fds, [], [], MOVING_PERIOD_S if moving else IDLE_PERIOD_S)
+        except (OSError, ValueError):
+            ready = []
+        if self.drives is not None and self.drives.wake_fileno() in ready:
+            self.drives.clear_wake()
+        bus.drain(0.0)
+
     def step(self) -> None:
         now = time.monotonic()
         dt = self.clock.tick()
@@ -431,7 +461,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"simulated cell running: run file {runner.run_file}", flush=True)
         while running:
             try:
-                bus.drain(0.005)
+                runner.wait(bus)
                 runner.step()
             except Exception:  # the simulated cell outlives any one bad step
                 log.exception("simulator step failed; carrying on")

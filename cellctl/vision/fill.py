@@ -23,6 +23,7 @@ class DepthAverager:
     def __init__(self) -> None:
         self._sum: np.ndarray | None = None
         self._count: np.ndarray | None = None
+        self._holes = 0
         self.captures = 0
         self.hole_history: list[int] = []
 
@@ -37,15 +38,16 @@ class DepthAverager:
                              f"were {self._sum.shape[1]} x {self._sum.shape[0]} px")
         assert self._count is not None
         valid = np.isfinite(depth)
-        self._sum[valid] += depth[valid]
-        self._count[valid] += 1
+        np.add(self._sum, depth, out=self._sum, where=valid)   # no gather/scatter copies
+        self._count += valid
+        self._holes = int(self._count.size - np.count_nonzero(self._count))
         self.captures += 1
-        self.hole_history.append(self.holes)
-        return self.holes
+        self.hole_history.append(self._holes)
+        return self._holes
 
     @property
     def holes(self) -> int:
-        return 0 if self._count is None else int(np.count_nonzero(self._count == 0))
+        return 0 if self._count is None else self._holes
 
     @property
     def hole_fraction(self) -> float:

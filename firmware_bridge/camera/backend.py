@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
+from cellctl.msgs import rgbd_frame_t
 from cellctl.vision.frames import Frame
 
 
@@ -26,6 +27,13 @@ class CameraBackend(ABC):
     @abstractmethod
     def capture(self, request_id: int, timeout_s: float) -> Frame:
         """One frame, taken after this call began; raise CameraError on failure."""
+
+    def capture_encoded(self, request_id: int,
+                        timeout_s: float) -> tuple[Frame, rgbd_frame_t | None]:
+        """The frame, and the `rgbd_frame_t` it arrived as when the SDK delivers frames
+        already encoded (the simulator's camera), so that the bridge can forward it
+        without encoding it again; None for a camera that hands over pixels."""
+        return self.capture(request_id, timeout_s), None
 
     @abstractmethod
     def close(self) -> None:

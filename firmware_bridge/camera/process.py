@@ -85,10 +85,15 @@ class CameraBridge:
 
     def serve_one(self, trigger: camera_trigger_t) -> bool:
         try:
-            frame = self.backend.capture(trigger.request_id, self.timeout_s)
+            frame, msg = self.backend.capture_encoded(trigger.request_id, self.timeout_s)
             frame.frame_id = trigger.request_id
-            msg = encode_frame(frame, trigger.rgb_compression, trigger.depth_compression,
-                               utime=utime_now())
+            if (msg is not None and msg.rgb_compression == trigger.rgb_compression
+                    and msg.depth_compression == trigger.depth_compression):
+                # already encoded as asked (the simulator's frames): forward, not re-encode
+                msg.frame_id, msg.utime = trigger.request_id, utime_now()
+            else:
+                msg = encode_frame(frame, trigger.rgb_compression, trigger.depth_compression,
+                                   utime=utime_now())
         except (CameraError, FrameError) as exc:
             self.failures += 1
             self.health.rx_errors += 1

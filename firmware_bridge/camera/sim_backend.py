@@ -38,6 +38,9 @@ class SimCameraBackend(CameraBackend):
             self._frames.pop(next(iter(self._frames)))
 
     def capture(self, request_id: int, timeout_s: float) -> Frame:
+        return self.capture_encoded(request_id, timeout_s)[0]
+
+    def capture_encoded(self, request_id: int, timeout_s: float) -> tuple[Frame, rgbd_frame_t]:
         # our own id on the simulator's channel: the bridge's request ids come from clients
         internal = next(self._ids)
         trigger = camera_trigger_t()
@@ -49,7 +52,7 @@ class SimCameraBackend(CameraBackend):
                               "(is `cellctl sim run` running on this LCM URL?)")
         msg = self._frames.pop(internal)
         try:
-            return decode_frame(msg)
+            return decode_frame(msg), msg   # decoded: a bad frame is refused here, as before
         except FrameError as exc:
             raise CameraError(f"the simulated camera sent a bad frame: {exc}") from exc
 

@@ -76,6 +76,7 @@ class GripperReading:
     ok: bool = False
     torque_enabled: bool = False
     moving: bool = False
+    profile_ongoing: bool = False       # Moving Status bit 1: the goal's profile still runs
     position_deg: float = math.nan
     current_ma: float = math.nan
     goal_position_deg: float = math.nan
@@ -295,6 +296,7 @@ class GripperDriver:
             ok=True,
             torque_enabled=bool(health[0]),
             moving=bool(block[0]),
+            profile_ongoing=bool(block[123 - base] & p.MOVING_STATUS_PROFILE_ONGOING),
             position_deg=p.ticks_to_deg(p.from_le(block, 132 - base, 4, signed=True)),
             current_ma=p.units_to_ma(p.from_le(block, 126 - base, 2, signed=True)),
             hardware_error=health[70 - p.HEALTH_BLOCK_START],

@@ -1,6 +1,7 @@
 """`cellctl bridge gripper`: the Dynamixel XM430-W350 gripper on LCM.
 
-Publishes `gripper_status_t` on GRIPPER_STATUS at `--rate` Hz (20 by default): state OPEN /
+Publishes `gripper_status_t` on GRIPPER_STATUS at `--rate` Hz (20 by default; at once after a
+command, and at `--moving-rate` Hz, 100 by default, while the fingers move): state OPEN /
 CLOSED / MOVING, FAULT (a latched hardware error, in words) or NO_LINK (port missing, servo
 silent), with present position and current. Accepts `gripper_command_t` on GRIPPER_COMMAND:
 OPEN and CLOSE (goal position and current limit, NaN = the configured ones; CLOSE uses the
@@ -48,11 +49,13 @@ class GripperBridge:
     def __init__(self, bus: Bus, driver: GripperDriver, *, rate_hz: float = 20.0,
                  open_deg: float = 90.0, closed_deg: float = 0.0,
                  close_current_ma: float = 150.0, open_current_ma: float = 400.0,
-                 auto_reboot: bool = False, fresh: FreshCommands | None = None) -> None:
+                 auto_reboot: bool = False, fresh: FreshCommands | None = None,
+                 moving_rate_hz: float = 100.0) -> None:
         self.bus = bus
         self.fresh = fresh or FreshCommands()
         self.driver = driver
         self.period_s = 1.0 / rate_hz
+        self.moving_period_s = 1.0 / max(rate_hz, moving_rate_hz)
         self.open_deg = open_deg
         self.closed_deg = closed_deg
         self.close_current_ma = close_current_ma
@@ -65,6 +68,7 @@ class GripperBridge:
         self.reading = GripperReading()
         self._awaiting_read = False         # a command went out since the last good read
         self._next_publish = 0.0
+        self._seq_read_back = self.command_seq   # command_seq at the last read and publish
         self._last_auto_reboot = -math.inf
         self.heartbeat = Heartbeat(bus, "gripper", device="Dynamixel XM430-W350")
         bus.subscribe(GRIPPER_COMMAND, gripper_command_t, self.on_command)
@@ -119,10 +123,13 @@ class GripperBridge:
     # --- status --------------------------------------------------------------------------------
 
     def step(self, now: float | None = None) -> None:
+        """Read the servo and publish: at once after a command was carried out, every
+        moving period (`moving_rate_hz`) while it moves, every period otherwise."""
         now = time.monotonic() if now is None else now
-        if now < self._next_publish:
+        commanded = self.command_seq != self._seq_read_back
+        if now < self._next_publish and not commanded:
             return
-        self._next_publish = max(self._next_publish + self.period_s, now - self.period_s)
+        self._seq_read_back = self.command_seq
         if self.driver.ensure_link(now):
             reading = self.driver.read()
             if reading.ok:
@@ -130,6 +137,10 @@ class GripperBridge:
                 self._awaiting_read = False
                 self._maybe_auto_reboot(now)
         self.publish()
+        period = (self.moving_period_s if self._awaiting_read or self.reading.moving
+                  or self.reading.profile_ongoing else self.period_s)
+        nominal = self._next_publish + period
+        self._next_publish = nominal if now - period < nominal <= now + period else now + period
         self._health()
         self.heartbeat.tick()
 
@@ -143,7 +154,9 @@ class GripperBridge:
                                             "send REBOOT to clear it")
         if r.alert:
             return gripper_status_t.FAULT, "servo reports a hardware alert"
-        if self._awaiting_read or r.moving:
+        # A read right after a goal write can come before the fingers pick up speed (Moving
+        # 0); the profile-ongoing bit is set from the write on, so it bridges that gap.
+        if self._awaiting_read or r.moving or r.profile_ongoing:
             return gripper_status_t.MOVING, ""
         if self.intent == gripper_command_t.CLOSE:
             return gripper_status_t.CLOSED, ""
@@ -212,6 +225,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baud", type=int, default=57600)
     parser.add_argument("--id", dest="dxl_id", type=int, default=1, help="Dynamixel ID")
     parser.add_argument("--rate", type=float, default=20.0, help="status rate, Hz")
+    parser.add_argument("--moving-rate", type=float, default=100.0,
+                        help="status rate while the fingers move, Hz (a read takes about "
+                             "13 ms of wire time at 57600 baud: there reads go back to back, "
+                             "about 75 Hz)")
     parser.add_argument("--open-deg", type=float, default=90.0)
     parser.add_argument("--closed-deg", type=float, default=0.0)
     parser.add_argument("--close-current", type=float, default=150.0,
@@ -232,7 +249,8 @@ def run(args: argparse.Namespace) -> int:
     bridge = GripperBridge(bus, driver, rate_hz=args.rate, open_deg=args.open_deg,
                            closed_deg=args.closed_deg, close_current_ma=args.close_current,
                            open_current_ma=args.open_current, auto_reboot=args.auto_reboot,
-                           fresh=FreshCommands(args.command_window_s))
+                           fresh=FreshCommands(args.command_window_s),
+                           moving_rate_hz=args.moving_rate)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

@@ -137,7 +137,7 @@ TABLE: dict[str, Field] = {
     "goal_position": Field(116, 4, False, True, 0, signed=True),
     "realtime_tick": Field(120, 2, False, False, 0),
     "moving": Field(122, 1, False, False, 0),
-    "moving_status": Field(123, 1, False, False, 0),
+    "moving_status": Field(123, 1, False, False, 0),    # MOVING_STATUS_* bits
     "present_pwm": Field(124, 2, False, False, 0, signed=True),
     "present_current": Field(126, 2, False, False, 0, signed=True),
     "present_velocity": Field(128, 4, False, False, 0, signed=True),
@@ -150,6 +150,11 @@ TABLE: dict[str, Field] = {
 TABLE_SIZE = 147
 ADDRESS = {name: f.address for name, f in TABLE.items()}
 BY_ADDRESS = {f.address: (name, f) for name, f in TABLE.items()}
+
+# Moving Status (123), XM430 e-manual: bit 0 the position is within the in-position window,
+# bit 1 the profile generator is still running (set from the moment a goal is written).
+MOVING_STATUS_IN_POSITION = 0x01
+MOVING_STATUS_PROFILE_ONGOING = 0x02
 
 # One read of the block the bridge polls: moving (122) .. present position (132..135).
 STATUS_BLOCK_START = 122

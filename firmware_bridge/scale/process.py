@@ -1,8 +1,9 @@
 """`cellctl bridge scale`: one A&D scale on LCM.
 
-Publishes `scale_reading_t` on SCALE_<ID> at `--rate` Hz (10 by default) whatever the
-scale does: the latest reading, or ERROR (a bad line since the last publish, with the
-reason in words) or NO_LINK (port closed or silent). Accepts `scale_command_t` on
+Publishes `scale_reading_t` on SCALE_<ID> for every line the scale sends, as it arrives,
+and at `--rate` Hz (10 by default) whatever the scale does when no line has come for a
+period: the latest reading, or ERROR (a bad line since the last publish, with the reason
+in words) or NO_LINK (port closed or silent). Accepts `scale_command_t` on
 SCALE_<ID>_COMMAND (zero, tare, request stable, stream on = stream mode, stream off =
 poll mode). Publishes `device_health_t` on HEALTH_SCALE_<ID> once a second.
 
@@ -91,8 +92,15 @@ class ScaleBridge:
 
     def step(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
-        self.driver.service(now)
-        if now >= self._next_publish:
+        lines = self.driver.service(now)
+        if lines:
+            # every line as it arrives: a reading is not held back for the next period,
+            # and one line is one reading (the controller counts stable readings)
+            self.driver.take_errors()
+            for obs in lines:
+                self.publish_observation(obs)
+            self._next_publish = now + self.period_s
+        elif now >= self._next_publish:
             self._next_publish = max(self._next_publish + self.period_s, now - self.period_s)
             self.publish(now)
         self._health()
@@ -101,6 +109,9 @@ class ScaleBridge:
     def publish(self, now: float) -> scale_reading_t:
         errors = self.driver.take_errors()
         obs: Observation = errors[-1] if errors else self.driver.observation(now)
+        return self.publish_observation(obs)
+
+    def publish_observation(self, obs: Observation) -> scale_reading_t:
         msg = scale_reading_t()
         msg.utime = utime_now()
         msg.scale_id = self.scale_id

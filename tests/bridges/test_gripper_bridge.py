@@ -220,3 +220,37 @@ def test_stale_and_replayed_commands_are_refused(rig: Rig) -> None:
     rig.bus.publish_raw(GRIPPER_COMMAND, recorded[0])      # the CLOSE again, within the window
     rig.spin(0.3)
     assert rig.events == ["close", "open"] and "replayed" in rig.bus.last_rejection
+
+
+def test_status_at_once_after_a_command_and_fast_while_moving(rig: Rig) -> None:
+    """The command is read back and published at once (not at the next period), and the
+    status comes at the moving rate while the fingers travel, so the end of the motion is
+    heard within a moving period."""
+    rig.bridge.period_s = 1.0                # a slow steady rate: only the fast paths remain
+    rig.bridge.moving_period_s = 0.01
+    rig.spin(3.0, until=lambda m: m.state == S.OPEN)
+    rig.spin(1.1)                            # the bridge is now in its slow rhythm
+    sent = time.monotonic()
+    seq = rig.command(gripper_command_t.CLOSE)
+    rig.spin(0.5, until=lambda m: m.command_seq == seq)
+    assert time.monotonic() - sent < 0.2, "the command was not read back at once"
+    rig.spin(1.0, until=rig.done(seq, S.CLOSED))
+    assert time.monotonic() - sent < 0.5, "the end of the motion waited for the slow period"
+    moving = [m for m in rig.status if m.command_seq == seq and m.moving]
+    assert moving, "no MOVING status while the fingers travelled"
+
+
+def test_a_goal_write_reads_back_as_moving_before_the_fingers_pick_up_speed(rig: Rig) -> None:
+    """A real XM430 may still report Moving 0 on the first read after a goal write; the
+    profile-ongoing bit of Moving Status keeps the status MOVING until the profile ends."""
+    rig.spin(2.0, until=lambda m: m.state == S.OPEN)
+    rig.emu.speedup = 1e-4                   # the fingers barely move while we look
+    seq = rig.command(gripper_command_t.CLOSE)
+    rig.spin(2.0, until=lambda m: m.command_seq == seq and not rig.bridge._awaiting_read)
+    with rig.emu._lock:
+        rig.emu._set("moving", 0)            # as if the servo had not picked up speed yet
+    rig.bridge.step(now=rig.bridge._next_publish)
+    assert rig.status[-1].command_seq == seq and rig.status[-1].state == S.MOVING
+    rig.emu.speedup = 10.0
+    rig.spin(2.0, until=rig.done(seq, S.CLOSED))
+    assert rig.emu.read("moving_status") == p.MOVING_STATUS_IN_POSITION

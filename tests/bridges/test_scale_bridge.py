@@ -226,3 +226,26 @@ def test_a_stale_tare_is_refused(rig: Rig) -> None:
     rig.spin(0.3)
     assert rig.bridge.commands_done == 0 and "outside the 5 s window" in rig.bus.last_rejection
     assert rig.readings[-1].mass_g == 120
+
+
+def test_every_line_is_published_as_it_arrives_not_at_the_next_period(tmp_path: Path) -> None:
+    """A stream faster than --rate: one message per line (one line, one reading for the
+    controller's count of stable readings), each published within a few ms of its line."""
+    plant = Plant()
+    emu = AdScaleEmulator(tmp_path / "scale_a", plant.state, stream_hz=50.0, seed=3).start()
+    bus = Bus("memq://")
+    driver = ScaleDriver(emu.path, mode="stream", silence_timeout_s=0.4)
+    bridge = ScaleBridge(bus, driver, "a", rate_hz=2.0)
+    rig = Rig(emu, bridge, bus, plant)
+    bus.subscribe(SCALE_READING["a"], scale_reading_t, lambda _c, m: rig.readings.append(m))
+    try:
+        rig.spin(2.0, until=is_stable(120))
+        before = (len(rig.readings), emu.lines_sent)
+        rig.spin(1.0)
+        published = len(rig.readings) - before[0]
+        sent = emu.lines_sent - before[1]
+        assert sent >= 30, f"the emulator sent only {sent} lines in a second"
+        assert abs(published - sent) <= 2, f"{sent} lines, {published} readings published"
+    finally:
+        driver.close()
+        emu.close()

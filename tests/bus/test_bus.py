@@ -89,3 +89,38 @@ def test_notify_is_silent_without_systemd(monkeypatch) -> None:
     notifier = SystemdNotifier()
     assert not notifier.enabled
     notifier.ready()  # no socket, no error
+
+
+@pytest.mark.hub
+@pytest.mark.parametrize("kind", ["python", "java"])
+def test_both_hubs_relay_by_regex_in_order_big_and_small(kind) -> None:
+    """The Python hub speaks the Java TCPService's protocol: regex subscriptions (whole
+    channel name), unsubscribe, order kept, a camera-sized message, and the Bus sets
+    TCP_NODELAY on its tcpq socket (no 40 ms Nagle / delayed-ACK stalls)."""
+    from cellctl.bus.hub import Hub
+
+    with Hub(kind=kind) as hub:
+        rx, tx = Bus(hub.url), Bus(hub.url)
+        sock = socket.socket(fileno=rx.fileno())
+        try:
+            assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY)
+        finally:
+            sock.detach()
+        got: list[tuple[str, bytes]] = []
+        sub = rx.subscribe_raw("CAM.*", lambda ch, data: got.append((ch, data)))
+        rx.subscribe_raw("PING", lambda ch, data: got.append((ch, data)))
+        rx.drain(0.3)   # let the subscriptions reach the hub
+        big = bytes(range(256)) * (4 * 1024 * 1024 // 256)
+        tx.publish_raw("CAMERA_FRAME", big)
+        for i in range(50):
+            tx.publish_raw("PING", bytes([i]))
+        tx.publish_raw("XCAM", b"not mine: the regex must match the whole name")
+        assert rx.spin_until(lambda: len(got) == 51, 10.0)
+        assert got[0] == ("CAMERA_FRAME", big)
+        assert [d[0] for _, d in got[1:]] == list(range(50))
+        rx.unsubscribe(sub)
+        rx.drain(0.3)
+        tx.publish_raw("CAMERA_FRAME", b"after unsubscribe")
+        tx.publish_raw("PING", b"last")
+        assert rx.spin_until(lambda: got[-1] == ("PING", b"last"), 10.0)
+        assert ("CAMERA_FRAME", b"after unsubscribe") not in got

@@ -60,3 +60,28 @@ def test_not_toml_is_a_clear_error(tmp_path):
     bad.write_text("[timeouts\ngripper_s = ")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_controller(bad)
+
+
+def test_an_overlay_changes_only_its_keys_and_is_validated(tmp_path):
+    base = load_controller()
+    overlay = tmp_path / "sim.toml"
+    overlay.write_text("[weigh]\nsettle_min_s = 0.004\n")
+    cfg = load_controller(None, overlay)
+    assert cfg.settle_min_s == 0.004
+    assert cfg.stable_readings == base.stable_readings            # the rest of [weigh]
+    assert cfg.timeouts == base.timeouts and cfg.fill == base.fill
+    overlay.write_text("[weigh]\nsettle_min_s = -1.0\n")
+    with pytest.raises(ConfigError, match="weigh.settle_min_s"):
+        load_controller(None, overlay)
+
+
+def test_the_simulated_cell_waits_the_settle_time_in_simulated_seconds(tmp_path):
+    from cellctl.ops.collect import SIM_SETTLE_FLOOR_S, cell_env
+
+    hardware = load_controller().settle_min_s
+    env = cell_env(tmp_path / "s.db", 0, 10.0, tmp_path / "state")
+    cfg = load_controller(None, env["CELLCTL_CONTROLLER_OVERLAY"])
+    assert cfg.settle_min_s == pytest.approx(hardware / 10.0)
+    env = cell_env(tmp_path / "s.db", 0, 500.0, tmp_path / "state")
+    assert load_controller(None, env["CELLCTL_CONTROLLER_OVERLAY"]).settle_min_s == \
+        pytest.approx(SIM_SETTLE_FLOOR_S)

@@ -95,7 +95,7 @@ def test_replaying_a_recorded_run_onto_the_live_bus_moves_nothing(tmp_path):
             subprocess.run([str(Path(sys.executable).parent / "lcm-logplayer"), "-s", "4",
                             "-l", cell.url, str(path)], check=True, timeout=120,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        bus.drain(3.0)
+        bus.spin_until(lambda: False, 3.0)  # 3 s of live traffic (drain returns early)
         # replayed messages carry yesterday's utime; the live ones are from now on
         live_states = [s for s in states if s.utime >= started_us]
         live_gantry = [g for g in gantry if g.utime >= started_us]

@@ -3,6 +3,7 @@ python-can's slcan interface on the pty, canopen's RemoteNode, NMT and heartbeat
 
 from __future__ import annotations
 
+import os
 import struct
 import time
 
@@ -122,6 +123,47 @@ def test_pdos_while_operational(cell):
     sw, pos = struct.unpack("<Hi", got[-1])
     assert pos == CFG.mm_to_counts(0, CFG.start_mm[0])
     assert c.state_from_statusword(sw) is c.State.SWITCH_ON_DISABLED
+
+
+def test_tpdo1_at_once_on_a_statusword_change_and_a_wake_up_on_a_set_point(cell):
+    """Event-driven TPDO1 (transmission type 255): target reached is sent in the tick it
+    happens, not at the next event-timer period; a new set-point wakes the runner."""
+    drives, pty, network, nodes = cell
+    drives.pdo_period_s = 10.0                        # the event timer alone would be silent
+    got: list[tuple[float, int]] = []
+    node_id = CFG.node_ids[2]
+    network.subscribe(c.TPDO1_BASE + node_id,
+                      lambda _i, d, _t: got.append((time.monotonic(),
+                                                    struct.unpack_from("<H", bytes(d))[0])))
+    z = nodes[2]
+    z.nmt.state = "OPERATIONAL"
+    z.sdo[c.MODES_OF_OPERATION].raw = c.PROFILE_POSITION_MODE
+    for cw in (c.SHUTDOWN, c.SWITCH_ON, c.ENABLE_OPERATION):
+        z.sdo[c.CONTROLWORD].raw = cw
+    time.sleep(0.1)
+    drives.tick(0.0)
+    time.sleep(0.05)
+    drives.clear_wake()
+    before = len(got)
+    z.sdo[c.PROFILE_VELOCITY].raw = 100_000
+    z.sdo[c.TARGET_POSITION].raw = 290_000             # 300 -> 290 mm
+    z.sdo[c.CONTROLWORD].raw = c.ENABLE_OPERATION | c.CW_NEW_SET_POINT
+    z.sdo[c.CONTROLWORD].raw = c.ENABLE_OPERATION
+    assert os.read(drives.wake_fileno(), 64), "a new set-point did not wake the runner"
+    assert drives.moving
+    deadline = time.monotonic() + 2.0
+    while drives.moving and time.monotonic() < deadline:
+        drives.tick(0.05)
+    assert not drives.moving
+    reached_at = time.monotonic()
+    deadline = reached_at + 1.0
+    while time.monotonic() < deadline and not (len(got) > before
+                                                and got[-1][1] & c.SW_TARGET_REACHED):
+        time.sleep(0.002)
+    after = [sw for _, sw in got[before:]]
+    assert any(not sw & c.SW_TARGET_REACHED for sw in after), "no TPDO of the move under way"
+    assert after and after[-1] & c.SW_TARGET_REACHED, "no TPDO saying target reached"
+    assert got[-1][0] - reached_at < 0.1
 
 
 def test_drive_follows_the_state_machine_without_a_bus():

@@ -13,17 +13,23 @@ bit 10), following error 0x60F4 (the lag of the position loop) and position actu
 drive into FAULT and sends an EMCY; fault reset (bit 7 rising edge) clears it.
 
 The drives transmit TPDO1 (statusword, position actual) and TPDO2 (following error,
-velocity actual) every `pdo_period_s` while OPERATIONAL.
+velocity actual) every `pdo_period_s` while OPERATIONAL (the event timer), and TPDO1 at
+once whenever a drive's statusword changes (set-point acknowledged, target reached,
+fault): event-driven transmission (transmission type 255) as a CiA 402 drive does it, so
+the host hears "target reached" when it happens, not up to a period later.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import os
 import struct
 import threading
 import time
 import uuid
+from collections.abc import Callable
 
 import can
 import canopen
@@ -62,6 +68,11 @@ class Cia402Drive:
         self.extra_following_error = 0.0      # injected (a jammed axis)
         self.error_code = 0
         self.faults = 0
+        self.on_set_point: Callable[[], None] | None = None   # a new target was taken
+
+    @property
+    def moving(self) -> bool:
+        return not self.target_reached and self.state is c.State.OPERATION_ENABLED
 
     # --- object dictionary callbacks (SDO server thread) --------------------------------
     def _value(self, index: int, default: int) -> int:
@@ -134,6 +145,8 @@ class Cia402Drive:
                 self.demand = self.position + target if cw & c.CW_RELATIVE else target
                 self.target_reached = False
                 self.set_point_ack = True
+                if self.on_set_point is not None:
+                    self.on_set_point()
         if not cw & c.CW_NEW_SET_POINT:
             self.set_point_ack = False
 
@@ -236,6 +249,14 @@ class GantryDrives:
             self.network.subscribe(0, self._make_nmt_follow_up(drive))
             self._boot(drive)
         self._last_pdo = 0.0
+        self._last_statusword: list[int | None] = [None] * len(self.drives)
+        # readable when a drive took a new set-point: the runner's loop wakes and ticks
+        # the drives at once instead of at its next idle poll
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+        for drive in self.drives:
+            drive.on_set_point = self._wake
 
     def _boot(self, drive: Cia402Drive) -> None:
         """Boot-up message, then PRE-OPERATIONAL with the heartbeat producer running."""
@@ -252,6 +273,23 @@ class GantryDrives:
                 self._boot(drive)
         return follow_up
 
+    def _wake(self) -> None:
+        with contextlib.suppress(BlockingIOError):   # pipe full: a wake-up is pending
+            os.write(self._wake_w, b"\0")
+
+    def wake_fileno(self) -> int:
+        return self._wake_r
+
+    def clear_wake(self) -> None:
+        with contextlib.suppress(BlockingIOError):
+            while os.read(self._wake_r, 4096):
+                pass
+
+    @property
+    def moving(self) -> bool:
+        """True while any axis travels towards a target (the runner then ticks often)."""
+        return any(d.moving for d in self.drives)
+
     def wire_bus(self) -> can.BusABC:
         return can.Bus(interface="virtual", channel=self.channel, receive_own_messages=False)
 
@@ -259,16 +297,24 @@ class GantryDrives:
         for drive in self.drives:
             drive.tick(dt_sim)
         now = time.monotonic()
-        if now - self._last_pdo >= self.pdo_period_s:
+        cyclic = now - self._last_pdo >= self.pdo_period_s
+        if cyclic:
             self._last_pdo = now
-            for drive in self.drives:
-                if drive.node.nmt.state != "OPERATIONAL":
-                    continue
-                for cob_id, data in drive.pdo_frames():
-                    try:
-                        self.network.send_message(cob_id, data)
-                    except can.CanError as exc:
-                        log.debug("PDO send failed: %s", exc)
+        for i, drive in enumerate(self.drives):
+            if drive.node.nmt.state != "OPERATIONAL":
+                self._last_statusword[i] = None
+                continue
+            frames = drive.pdo_frames()
+            statusword = int.from_bytes(frames[0][1][:2], "little")
+            changed = statusword != self._last_statusword[i]
+            if not (cyclic or changed):
+                continue
+            self._last_statusword[i] = statusword
+            for cob_id, data in (frames if cyclic else frames[:1]):
+                try:
+                    self.network.send_message(cob_id, data)
+                except can.CanError as exc:
+                    log.debug("PDO send failed: %s", exc)
 
     def position_mm(self) -> tuple[float, float, float]:
         return tuple(self.cfg.counts_to_mm(i, d.position)  # type: ignore[return-value]
@@ -288,3 +334,6 @@ class GantryDrives:
         for drive in self.drives:
             drive.node.nmt.stop_heartbeat()
         self.network.disconnect()
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)

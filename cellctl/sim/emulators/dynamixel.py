@@ -261,7 +261,7 @@ class DynamixelEmulator(ServedOnPty):
             self.closed = False
         self._motion = direction
         self._set("moving", 1)
-        self._set("moving_status", 0)
+        self._set("moving_status", p.MOVING_STATUS_PROFILE_ONGOING)
 
     def _advance(self, now: float) -> None:
         dt = max(0.0, now - self._last_t) * self.speedup
@@ -298,7 +298,7 @@ class DynamixelEmulator(ServedOnPty):
                 direction, self._motion = self._motion, 0
                 self._stalled = bool(stalled)
                 self._set("moving", 0)
-                self._set("moving_status", 0x01)
+                self._set("moving_status", 0 if stalled else p.MOVING_STATUS_IN_POSITION)
                 if direction == self.close_direction:
                     self.closed = True
                     self.closes += 1
@@ -320,6 +320,7 @@ class DynamixelEmulator(ServedOnPty):
         self._motion = 0
         self._stalled = False
         self._set("moving", 0)
+        self._set("moving_status", 0)
         if self.closed:
             self.closed = False
             self.opens += 1
