@@ -75,6 +75,10 @@ class ModelSet:
         rnd_cfg = rnd_config(cfg)
         self.rnd_target = frozen(FCNet(rnd_cfg))
         self.rnd_predictor = FCNet(rnd_cfg)
+        for net, n in ((self.mass, norm), (self.rnd_target, rnd_norm),
+                       (self.rnd_predictor, rnd_norm)):
+            net.set_height_norm(n.height_mean, n.height_std)
+        self.ref = self.mass.ref
 
     # -- persistence ---------------------------------------------------------------------
     def state_dict(self) -> dict:
@@ -118,7 +122,8 @@ class ModelSet:
             x = patch_tensor(r, h, self.norm)
             xr = patch_tensor(r, h, self.rnd_norm)
             feat = self.mass.features(x)
-            blocks, centre = patch_height_inputs(x) if self.dense_capable else (None, None)
+            blocks, centre = (patch_height_inputs(x, self.ref) if self.dense_capable
+                              else (None, None))
             mass = self.mass.head(feat, blocks, centre).flatten(1)[:, 0]
             ee = self.ee.forward_features(feat, blocks, centre)[:, 0]
             ee_oof = self.ee_oof.forward_features(feat, blocks, centre)[:, 0]
@@ -173,7 +178,7 @@ class ModelSet:
         feat = self.mass.features(x, dense=True)
         hc = x[:, 3:4]
         blocks = block_means(hc)
-        centre = centre_heights(hc, rows, cols)
+        centre = centre_heights(hc, rows, cols, self.ref)
         mass = self.mass.head(feat, blocks, centre, dense=True)[:, :, :rows, :cols]
         ee = self.ee.dense_features(feat, blocks, centre, rows, cols)
         ee_oof = self.ee_oof.dense_features(feat, blocks, centre, rows, cols)

@@ -20,9 +20,16 @@ height enters the network by two routes that are both invariant to — or linear
    height weights have their mean removed in the forward pass), so conv(h - h_c) = conv(h)
    exactly: this route sees slopes, edges and holes, never the absolute level;
 2. the 10 x 10 block means of the height map (15 x 15 per patch) go *linearly* into the
-   head's first layer; there conv(b - h_c) = conv(b) - h_c * sum(kernel) per output, which
-   the dense pass applies with the centre height of each output's own candidate. This
-   route gives the head the relative height profile under and around the gripper.
+   head's first layer (and, through a linear skip, straight to the output); there
+   conv(b - h_r) = conv(b) - h_r * sum(kernel) per output, which the dense pass applies
+   with the reference height h_r of each output's own candidate. This route gives the head
+   the height profile under and around the gripper relative to h_r.
+
+The reference h_r (`HeightRef`) is by default the gripper's insertion tip as the controller
+computes it from the same depth, max(median of the 5 x 5 px at the grasp point - grasp
+depth, min_z): the fingers take what lies above the tip, and on shallow food the tip stops
+at min_z, so "height above the tip" is what the grasped mass follows (the paper's centre
+pixel, `height_ref="centre"`, left the network to learn the floor clamp from 50 samples).
 
 Shapes, patch path: 150 -conv1 k10 s10-> 15 -conv2 k4-> 12 -maxpool 2-> 6 -conv3 k3-> 4
 -head k4-> 1; block means 15 -head k15-> 1. Dense: the same, with the pool at stride 1 and
@@ -42,6 +49,9 @@ PATCH_PX = 150
 CENTRE_PX = PATCH_PX // 2          # the centre pixel of an even patch, as vision.patches.crop
 LATTICE_PX = 10                    # conv1 stride: the dense output pitch in pixels
 BLOCKS = PATCH_PX // LATTICE_PX    # 15 blocks across a patch
+TIP_RADIUS_PX = 2                  # the controller's grasp-height window: 5 x 5 px median
+HEIGHT_REFS = ("tip", "centre")
+SKIP_CELLS = 5                     # the linear skip's kernel: 5 x 5 cells of 3 x 3 blocks
 
 
 @dataclass(frozen=True)
@@ -53,7 +63,9 @@ class NetConfig:
     c3: int = 16
     hidden: int = 16
     out_dim: int = 1
-    dropout: float = 0.2
+    # 0: with the tip-relative inputs the fit is limited by its data, not by co-adaptation;
+    # dropout 0.2 cost 0.1-0.4 g validation MAE at 50-200 coffee samples (docs/models.md)
+    dropout: float = 0.0
     # "relative": RGB + one height channel (zero-sum first-layer height kernels and a linear
     # block-mean route; dense path exact). "colormap": RGB + the pseudo-coloured relative
     # height as 3 more channels (the paper's input); per-patch only, no dense path.
@@ -62,12 +74,34 @@ class NetConfig:
     # head. The paper's relative heights cannot see the floor; a tray that empties makes
     # shallow grasps whose fingers stop on it (see docs/models.md). False: the paper exactly.
     absolute_centre: bool = True
+    # What the linear height route (and the grasp-point scalar) is relative to.
+    # "tip" (default): the gripper's insertion tip, computed from the depth image exactly as
+    # the controller's PICK does it: max(median of the 5 x 5 px around the grasp point -
+    # grasp_depth_mm, min_grasp_z_mm). The fingers take what lies above the tip, and on a
+    # shallow tray the tip stops at min_grasp_z_mm, so the relevant profile is the height
+    # above the tip, not above the centre (docs/models.md: 3.4 -> ~1 g MAE at 200 coffee
+    # samples). "centre": relative to the centre pixel (the paper; bundles before format 3).
+    height_ref: str = "tip"
+    grasp_depth_mm: float = 20.0     # cell.toml [motion] grasp_depth_mm
+    min_grasp_z_mm: float = 3.0      # controller.toml min_grasp_z_mm
+    # A linear route from the tip-relative block means straight to the outputs (beside the
+    # hidden layer): the mass is close to linear in the food above the tip, and a linear
+    # path fits that from 50 samples where a ReLU layer alone does not.
+    linear_skip: bool = True
+
+    def __post_init__(self) -> None:
+        if self.height_ref not in HEIGHT_REFS:
+            raise ValueError(f"height_ref must be one of {HEIGHT_REFS}, got {self.height_ref!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict) -> NetConfig:
+        data = dict(data)
+        # bundles written before these fields existed used the centre pixel, no skip
+        data.setdefault("height_ref", "centre")
+        data.setdefault("linear_skip", False)
         return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})
 
     @property
@@ -149,6 +183,13 @@ class Head(nn.Module):
         self.drop = nn.Dropout(cfg.dropout)
         self.fc = nn.Conv2d(cfg.hidden, cfg.hidden, 1)
         self.out = nn.Conv2d(cfg.hidden, cfg.out_dim, 1)
+        skip = self.relative and cfg.linear_skip
+        # the skip's 15 x 15 kernel is a 5 x 5 one spread over 3 x 3 blocks each (25 weights,
+        # not 225: smooth by construction, which 50 samples need); zero at the start
+        self.skip_w = (nn.Parameter(torch.zeros(cfg.out_dim, 1, SKIP_CELLS, SKIP_CELLS))
+                       if skip else None)
+        self.skip_abs = (nn.Parameter(torch.zeros(1, cfg.out_dim, 1, 1))
+                         if skip and cfg.absolute_centre else None)
 
     def forward(self, feat: torch.Tensor, blocks: torch.Tensor | None,
                 centre: torch.Tensor | None = None, dense: bool = False) -> torch.Tensor:
@@ -158,20 +199,43 @@ class Head(nn.Module):
             z = F.conv2d(feat, self.conv_f.weight, self.conv_f.bias, dilation=2)
         else:
             z = self.conv_f(feat)
+        skip = None
         if self.conv_h is not None:
             assert blocks is not None and centre is not None
             # conv(b - h_c) = conv(b) - h_c * sum(w): relative heights, exactly, on both paths
-            zh = self.conv_h(blocks)
-            rows, cols = zh.shape[2], zh.shape[3]
-            c = centre[:, :, :rows, :cols]
-            zh = zh - c * self.conv_h.weight.sum(dim=(1, 2, 3)).view(1, -1, 1, 1)
-            if self.w_abs is not None:
-                zh = zh + c * self.w_abs
+            # (h_c: the reference of each output's own candidate, the tip or the centre)
+            zh = _relative_conv(self.conv_h, blocks, centre, self.w_abs)
             rows, cols = min(z.shape[2], zh.shape[2]), min(z.shape[3], zh.shape[3])
             z = z[:, :, :rows, :cols] + zh[:, :, :rows, :cols]
+            if self.skip_w is not None:
+                skip = _relative_conv(_spread(self.skip_w), blocks, centre, self.skip_abs)
         z = self.drop(F.relu(z))
         z = self.drop(F.relu(self.fc(z)))
-        return self.out(z)
+        out = self.out(z)
+        if skip is not None:
+            rows, cols = min(out.shape[2], skip.shape[2]), min(out.shape[3], skip.shape[3])
+            out = out[:, :, :rows, :cols] + skip[:, :, :rows, :cols]
+        return out
+
+
+def _spread(cells: torch.Tensor) -> torch.Tensor:
+    """A 5 x 5 cell kernel as the 15 x 15 block kernel it stands for (3 x 3 blocks a cell)."""
+    rep = BLOCKS // SKIP_CELLS
+    return cells.repeat_interleave(rep, 2).repeat_interleave(rep, 3)
+
+
+def _relative_conv(conv: nn.Conv2d | torch.Tensor, blocks: torch.Tensor, ref: torch.Tensor,
+                   w_abs: torch.Tensor | None) -> torch.Tensor:
+    """conv(blocks - ref) [+ ref * w_abs], with ref one value per output (exact, both paths).
+    conv: a bias-free conv module or its kernel."""
+    weight = conv if isinstance(conv, torch.Tensor) else conv.weight
+    zh = F.conv2d(blocks, weight)
+    rows, cols = zh.shape[2], zh.shape[3]
+    c = ref[:, :, :rows, :cols]
+    zh = zh - c * weight.sum(dim=(1, 2, 3)).view(1, -1, 1, 1)
+    if w_abs is not None:
+        zh = zh + c * w_abs
+    return zh
 
 
 def flip_by_codes(y: torch.Tensor, codes: torch.Tensor) -> torch.Tensor:
@@ -197,16 +261,66 @@ def block_means(height: torch.Tensor) -> torch.Tensor:
     return F.avg_pool2d(height, LATTICE_PX, stride=LATTICE_PX)
 
 
-def patch_height_inputs(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Block means (N x 1 x 15 x 15) and grasp-point height (N x 1 x 1 x 1) of patches."""
+@dataclass(frozen=True)
+class HeightRef:
+    """The per-candidate height the linear route is made relative to, in whitened units.
+
+    "centre": the patch's centre pixel. "tip": the controller's insertion height
+    max(median of the 5 x 5 px window - grasp depth, min_z) (decisions.grasp_height and
+    insertion_z); whitening is monotonic, so the median of whitened heights is the whitened
+    median. Computed from the same pixels on the patch and the dense path.
+    """
+
+    mode: str = "centre"
+    depth: float = 0.0            # grasp depth / height_std
+    floor: float = float("-inf")  # (min_z - height_mean) / height_std
+
+    @classmethod
+    def of(cls, cfg: NetConfig, height_mean: float, height_std: float) -> HeightRef:
+        if cfg.height_ref == "centre":
+            return cls()
+        return cls("tip", float(np.float32(cfg.grasp_depth_mm) / np.float32(height_std)),
+                   float((np.float32(cfg.min_grasp_z_mm) - np.float32(height_mean))
+                         / np.float32(height_std)))
+
+    def _tip(self, med: torch.Tensor) -> torch.Tensor:
+        return torch.clamp(med - np.float32(self.depth), min=np.float32(self.floor))
+
+    def patch(self, h: torch.Tensor) -> torch.Tensor:
+        """N x 1 x 150 x 150 whitened heights -> N x 1 x 1 x 1."""
+        if self.mode == "centre":
+            return h[:, :, CENTRE_PX:CENTRE_PX + 1, CENTRE_PX:CENTRE_PX + 1]
+        r = TIP_RADIUS_PX
+        win = h[:, 0, CENTRE_PX - r:CENTRE_PX + r + 1, CENTRE_PX - r:CENTRE_PX + r + 1]
+        med = win.reshape(len(h), -1).median(dim=1).values
+        return self._tip(med).view(-1, 1, 1, 1)
+
+    def dense(self, height: torch.Tensor, rows: int, cols: int) -> torch.Tensor:
+        """1 x 1 x H x W whitened heights -> the reference behind each dense output (i, j)."""
+        if self.mode == "centre":
+            c = height[:, :, CENTRE_PX::LATTICE_PX, CENTRE_PX::LATTICE_PX]
+            return c[:, :, :rows, :cols]
+        r = TIP_RADIUS_PX
+        span = LATTICE_PX * (rows - 1) + 1
+        spanc = LATTICE_PX * (cols - 1) + 1
+        shifted = [height[:, 0, CENTRE_PX + dy:CENTRE_PX + dy + span:LATTICE_PX,
+                          CENTRE_PX + dx:CENTRE_PX + dx + spanc:LATTICE_PX]
+                   for dy in range(-r, r + 1) for dx in range(-r, r + 1)]
+        med = torch.stack(shifted, dim=-1).median(dim=-1).values
+        return self._tip(med)[:, None]
+
+
+def patch_height_inputs(x: torch.Tensor, ref: HeightRef | None = None
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Block means (N x 1 x 15 x 15) and reference height (N x 1 x 1 x 1) of patches."""
     h = x[:, 3:4]
-    return block_means(h), h[:, :, CENTRE_PX:CENTRE_PX + 1, CENTRE_PX:CENTRE_PX + 1]
+    return block_means(h), (ref or HeightRef()).patch(h)
 
 
-def centre_heights(height: torch.Tensor, rows: int, cols: int) -> torch.Tensor:
-    """The centre height of the candidate behind each dense output (i, j)."""
-    c = height[:, :, CENTRE_PX::LATTICE_PX, CENTRE_PX::LATTICE_PX]
-    return c[:, :, :rows, :cols]
+def centre_heights(height: torch.Tensor, rows: int, cols: int,
+                   ref: HeightRef | None = None) -> torch.Tensor:
+    """The reference height of the candidate behind each dense output (i, j)."""
+    return (ref or HeightRef()).dense(height, rows, cols)
 
 
 def dense_output_shape(height_px: int, width_px: int) -> tuple[int, int]:
@@ -222,6 +336,12 @@ class FCNet(nn.Module):
         self.cfg = cfg
         self.stem = Stem(cfg)
         self.head = Head(cfg)
+        self.ref = HeightRef()
+
+    def set_height_norm(self, height_mean: float, height_std: float) -> FCNet:
+        """The inputs' height whitening, which the tip reference needs (not a weight)."""
+        self.ref = HeightRef.of(self.cfg, height_mean, height_std)
+        return self
 
     def features(self, x: torch.Tensor, dense: bool = False) -> torch.Tensor:
         return self.stem(x, dense=dense)
@@ -234,7 +354,7 @@ class FCNet(nn.Module):
         codes: optional per-patch flip codes (augmentation), equal to flipping x about its
         grasp point (whose height, the centre, a flip does not change).
         """
-        blocks, centre = patch_height_inputs(x) if self.head.relative else (None, None)
+        blocks, centre = patch_height_inputs(x, self.ref) if self.head.relative else (None, None)
         if blocks is not None and codes is not None:
             blocks = flip_by_codes(blocks, codes)
         return self.head(self.stem(x, codes=codes), blocks, centre).flatten(1)
@@ -246,7 +366,7 @@ class FCNet(nn.Module):
         rows, cols = dense_output_shape(x.shape[2], x.shape[3])
         height = x[:, 3:4]
         out = self.head(self.stem(x, dense=True), block_means(height),
-                        centre_heights(height, rows, cols), dense=True)
+                        centre_heights(height, rows, cols, self.ref), dense=True)
         return out[:, :, :rows, :cols]
 
 

@@ -24,8 +24,11 @@ def bundle_version(bundle_dir: Path) -> str:
     return str(meta.get("version", ""))
 
 
-def _bundle_ok(bundle_dir: Path, size: int) -> bool:
+def _bundle_ok(bundle_dir: Path, size: int, net: dict | None = None) -> bool:
+    """A bundle there, loadable, trained on `size` samples with the networks asked for (a
+    bundle of an older network, e.g. centre-relative heights, is retrained, not reused)."""
     from models.bundle import BundleError, load_bundle
+    from models.fcn import NetConfig
 
     if not (Path(bundle_dir) / "bundle.json").exists():
         return False
@@ -33,6 +36,9 @@ def _bundle_ok(bundle_dir: Path, size: int) -> bool:
         bundle = load_bundle(bundle_dir)
     except BundleError as exc:
         log.warning("retraining: the bundle in %s does not load (%s)", bundle_dir, exc)
+        return False
+    if net is not None and bundle.models.cfg.to_dict() != NetConfig.from_dict(net).to_dict():
+        log.info("retraining: the bundle in %s has other networks", bundle_dir)
         return False
     return int(bundle.meta.get("sizes", {}).get("samples", -1)) == size
 
@@ -43,15 +49,17 @@ def ensure_bundle(db: Path, food: str, size: int, out_dir: Path, seed: int,
     """The bundle trained on the first `size` usable samples, or (subset_seed set) on
     `size` drawn from the first `pool` (the learning side's own dataset and bundle
     writer); trained only when it is not there yet."""
+    from cellctl.training.pipeline import TrainConfig, train_models
+
     out_dir = Path(out_dir)
-    if _bundle_ok(out_dir, size):
+    options = dict(options or {})
+    net = options.get("net", TrainConfig().net)
+    if _bundle_ok(out_dir, size, net.to_dict()):
         return out_dir
     from cellctl.data.store import SampleStore
     from cellctl.training.bundle import write_bundle
     from cellctl.training.dataset import Dataset, load_dataset
-    from cellctl.training.pipeline import TrainConfig, train_models
 
-    options = dict(options or {})
     with SampleStore(db) as store:
         if subset_seed is None:
             data = load_dataset(store, food, size)

@@ -79,6 +79,12 @@ class _TrayView:
         self.buf = np.empty((h, w), dtype=np.float32)  # scratch, reused every render
         self.dbuf = np.empty((h, w), dtype=np.float32)
         self.mbuf = np.empty((h, w), dtype=bool)
+        self.surface_cache: tuple | None = None   # Camera._surface
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["surface_cache"] = None   # derived; not worth pickling with the plant
+        return state
 
     def warp(self, field: np.ndarray) -> np.ndarray:
         return cv2.warpAffine(field, self.affine, self.size,
@@ -139,38 +145,51 @@ class Camera:
                 rgb[v : v + side, u : u + side] = img[:, :, None]
         return rgb, depth
 
+    def _surface(self, view: _TrayView, hf: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What a capture shows of one tray that does not depend on the capture's random
+        draws: the pixel heights, the RGB box and the per-cell hole chance. Cached while the
+        tray's surface stays the same (the captures of one FILL, renders between moves), so
+        repeated captures only redraw the holes and the noise; bit-identical to recomputing
+        (tests/sim/test_camera_cache.py)."""
+        cached = getattr(view, "surface_cache", None)   # plants pickled before the cache
+        if cached is not None and np.array_equal(cached[0], hf):
+            return cached[1], cached[2], cached[3]
+        t = view.tray
+        g = self.g
+        # everything that varies smoothly is computed on the 2 mm grid and interpolated
+        # to pixels in one warp: height, shading, texture blend (and, per capture, holes)
+        gy, gx = np.gradient(hf, t.cell_y_mm, t.cell_x_mm)
+        g2 = gx * gx + gy * gy
+        lam = 0.35 + 0.75 * np.maximum((LIGHT[2] - gx * LIGHT[0] - gy * LIGHT[1])
+                                       / np.sqrt(g2 + 1.0), 0.0)
+        occl = 1.0 - 0.35 * view.wall_cells * (1.0 - hf / g.depth_mm)
+        blend = 0.5 + 0.5 * np.sin(hf * (2.0 * np.pi / view.period))
+        p_hole = np.clip((np.sqrt(g2) / self.food.tan_repose - 0.85) / 0.3, 0.0, 1.0) * 0.3
+        stack = cv2.merge([hf, (lam * occl).astype(np.float32), blend.astype(np.float32)])
+        px = view.warp(stack)
+        height, shade, w = (np.ascontiguousarray(px[:, :, c]) for c in range(3))
+        inten = np.multiply(w, view.dtex, out=view.buf)  # in place: fewer full passes
+        inten += view.tex0
+        inten *= shade
+        rgb_box = cv2.merge([cv2.convertScaleAbs(inten, alpha=float(c)) for c in self.colour])
+        view.surface_cache = (hf.copy(), height, rgb_box, p_hole)
+        return height, rgb_box, p_hole
+
     def render(self, rng: np.random.Generator, frame_id: int = 0, utime: int = 0) -> Frame:
         g = self.g
         rgb = self.rgb0.copy()
         depth = self.depth0.copy()
-        tan = self.food.tan_repose
         for view in self.views:
-            t = view.tray
-            hf = t.h.astype(np.float32)
-            # everything that varies smoothly is computed on the 2 mm grid and interpolated
-            # to pixels in one 4-channel warp: height, shading, texture blend, hole chance
-            gy, gx = np.gradient(hf, t.cell_y_mm, t.cell_x_mm)
-            g2 = gx * gx + gy * gy
-            lam = 0.35 + 0.75 * np.maximum((LIGHT[2] - gx * LIGHT[0] - gy * LIGHT[1])
-                                           / np.sqrt(g2 + 1.0), 0.0)
-            occl = 1.0 - 0.35 * view.wall_cells * (1.0 - hf / g.depth_mm)
-            blend = 0.5 + 0.5 * np.sin(hf * (2.0 * np.pi / view.period))
+            hf = view.tray.h.astype(np.float32)
+            height, rgb_box, p_hole = self._surface(view, hf)
             # clumps of ~6 mm: one random draw per 3 x 3 cells
-            p_hole = np.clip((np.sqrt(g2) / tan - 0.85) / 0.3, 0.0, 1.0) * 0.3
             coarse = rng.random(((hf.shape[0] + 2) // 3, (hf.shape[1] + 2) // 3),
                                 dtype=np.float32)
             draw = np.repeat(np.repeat(coarse, 3, axis=0), 3, axis=1)[: hf.shape[0], : hf.shape[1]]
-            hole = (draw < p_hole).astype(np.float32)
-            stack = cv2.merge([hf, (lam * occl).astype(np.float32), blend.astype(np.float32),
-                               hole])
-            px = view.warp(stack)
-            height, shade, w, holes = (px[:, :, c] for c in range(4))
-            inten = np.multiply(w, view.dtex, out=view.buf)  # in place: fewer full passes
-            inten += view.tex0
-            inten *= shade
+            holes = view.warp((draw < p_hole).astype(np.float32))
             box = (slice(view.v0, view.v1), slice(view.u0, view.u1))
-            rgb[box] = cv2.merge([cv2.convertScaleAbs(inten, alpha=float(c))
-                                  for c in self.colour])
+            rgb[box] = rgb_box
             # depth with the holes of a stereo camera
             d = np.subtract(np.float32(g.camera_z_mm), height, out=view.dbuf)
             k = int(rng.integers(0, self._noise.size - d.size))

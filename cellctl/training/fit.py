@@ -26,6 +26,9 @@ class FitOptions:
     max_steps: int = 800
     patience: int = 20          # epochs without a better validation loss before stopping
     min_epochs: int = 5
+    # ... and at least this many optimiser steps: at 50 samples an epoch is 2 steps, and 20
+    # epochs of patience stopped the fit after ~40 steps, before it had learned anything
+    patience_steps: int = 0
 
 
 @dataclass
@@ -51,6 +54,7 @@ def fit(module: nn.Module, train_loss: Callable[[np.ndarray], torch.Tensor],
     best_state = copy.deepcopy(module.state_dict())
     steps_per_epoch = max(1, int(np.ceil(n_train / opts.batch_size)))
     epochs = max(opts.min_epochs, min(opts.max_epochs, opts.max_steps // steps_per_epoch))
+    patience = max(opts.patience, int(np.ceil(opts.patience_steps / steps_per_epoch)))
     bar = tqdm(range(epochs), desc=f"training {name}", unit="epoch", disable=not progress,
                leave=False)
     for epoch in bar:
@@ -74,7 +78,7 @@ def fit(module: nn.Module, train_loss: Callable[[np.ndarray], torch.Tensor],
             curve.best_val, curve.best_epoch = val, epoch
             best_state = copy.deepcopy(module.state_dict())
         bar.set_postfix(train=f"{curve.train[-1]:.3f}", val=f"{val:.3f}")
-        if epoch - curve.best_epoch >= opts.patience and epoch + 1 >= opts.min_epochs:
+        if epoch - curve.best_epoch >= patience and epoch + 1 >= opts.min_epochs:
             break
     bar.close()
     module.load_state_dict(best_state)

@@ -41,10 +41,14 @@ class TrainConfig:
     val_fraction: float = 0.2
     k_folds: int = 5
     net: NetConfig = field(default_factory=NetConfig)
-    fit: FitOptions = field(default_factory=FitOptions)
+    # at least 300 steps of patience and up to 1200 steps: at 50 samples (2 steps per epoch)
+    # the epoch-only patience stopped the mass fit before it had fitted anything
+    fit: FitOptions = field(
+        default_factory=lambda: FitOptions(max_steps=1200, patience_steps=300))
     head_fit: FitOptions = field(
         default_factory=lambda: FitOptions(lr=3e-3, batch_size=64, max_steps=800))
-    oof_fit: FitOptions = field(default_factory=lambda: FitOptions(max_steps=300))
+    oof_fit: FitOptions = field(
+        default_factory=lambda: FitOptions(max_steps=300, patience_steps=150))
     rnd_fit: FitOptions = field(default_factory=lambda: FitOptions(max_steps=400, patience=15))
     progress: bool = True
 
@@ -84,7 +88,8 @@ def _flipped_features(models: ModelSet, x: torch.Tensor) -> tuple:
     """Frozen mass-stem features and block means of every patch under the 4 flip codes, and
     the grasp-point heights (a flip does not change them)."""
     feats, blocks = [], []
-    base, centre = patch_height_inputs(x) if models.dense_capable else (None, None)
+    base, centre = (patch_height_inputs(x, models.ref) if models.dense_capable
+                    else (None, None))
     for code in range(4):
         def stem(b: torch.Tensor, code: int = code) -> torch.Tensor:
             return models.mass.stem(b, codes=torch.full((len(b),), code, dtype=torch.long))
@@ -177,7 +182,7 @@ def train_models(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray,
     folds = np.array_split(rng.permutation(tr), k)
     for f, fold in enumerate(folds):
         torch.manual_seed(cfg.seed * 1000 + f + 1)
-        fold_net = FCNet(cfg.net)
+        fold_net = FCNet(cfg.net).set_height_norm(norm.height_mean, norm.height_std)
         rest = np.setdiff1d(tr, fold)
         curves.append(_train_mass(fold_net, x, y, rest, va, cfg.oof_fit, rng,
                                   f"mass fold {f + 1}/{k}", cfg.progress))

@@ -17,11 +17,10 @@ from models.fcn import FCNet, NetConfig, random_codes
 torch.set_num_threads(1)
 
 
-def _models(seed: int = 3, absolute_centre: bool = True) -> ModelSet:
+def _models(seed: int = 3, **net) -> ModelSet:
     norm = InputNorm(rgb_mean=[0.4, 0.3, 0.2], rgb_std=[0.2, 0.15, 0.1], height_mean=51.5,
                      height_std=9.0)
-    ms = ModelSet(NetConfig(absolute_centre=absolute_centre), norm, replace(norm, clip=5.0),
-                  22.0, 5.0, seed=seed)
+    ms = ModelSet(NetConfig(**net), norm, replace(norm, clip=5.0), 22.0, 5.0, seed=seed)
     # make every head non-trivial: random biases so no ReLU region is dead everywhere
     with torch.no_grad():
         for net in (ms.mass, ms.ee, ms.ee_oof, ms.rnd_predictor):
@@ -70,7 +69,8 @@ def test_dense_equals_patch_at_several_lattice_phases_and_borders(scene):
 def test_only_the_grasp_point_height_sees_the_absolute_level(scene):
     rgb, height, corners = scene
     cands = paper_grid(corners, 35)
-    paper = _models(absolute_centre=False)      # the paper: heights relative to the centre
+    # the paper: heights relative to the centre
+    paper = _models(absolute_centre=False, height_ref="centre", linear_skip=False)
     a = paper.dense_scores(rgb, height, cands.u, cands.v)
     b = paper.dense_scores(rgb, height + 37.0, cands.u, cands.v)
     _assert_equal(a, b, tol=2e-4)
@@ -78,6 +78,35 @@ def test_only_the_grasp_point_height_sees_the_absolute_level(scene):
     lifted = ours.dense_scores(rgb, height + 37.0, cands.u, cands.v)
     base = ours.dense_scores(rgb, height, cands.u, cands.v)
     assert np.abs(lifted.mass - base.mass).max() > 0.01
+
+
+def test_dense_equals_patch_with_the_tip_on_the_floor(scene):
+    """Shallow food: the tip reference clamps at min_grasp_z for part of the candidates."""
+    rgb, height, corners = scene
+    cands = paper_grid(corners, 35)
+    shallow = np.maximum(height - 40.0, 0.0).astype(np.float32)   # 0-40 mm of food
+    ms = _models(seed=6)
+    tip = ms.patch_scores_at(rgb, shallow, cands.u, cands.v)
+    _assert_equal(ms.dense_scores(rgb, shallow, cands.u, cands.v), tip)
+
+
+def test_the_tip_reference_is_the_controllers_insertion_height(scene):
+    from cellctl.controller import decisions
+    from cellctl.vision.inputs import crop_patches, patch_tensor
+    from models.fcn import HeightRef
+
+    rgb, height, corners = scene
+    cands = paper_grid(corners, 35)
+    shallow = np.maximum(height - 40.0, 0.0).astype(np.float32)   # 0-40 mm of food
+    norm = InputNorm(height_mean=20.0, height_std=7.0)
+    ref = HeightRef.of(NetConfig(), norm.height_mean, norm.height_std)
+    pick = np.arange(0, 900, 37)
+    r, h = crop_patches(rgb, shallow, cands.u[pick], cands.v[pick])
+    got = ref.patch(patch_tensor(r, h, norm)[:, 3:4]).flatten().numpy() * 7.0 + 20.0
+    want = [decisions.insertion_z(float(np.median(shallow[v - 2:v + 3, u - 2:u + 3])), 20.0, 3.0)
+            for u, v in zip(cands.u[pick], cands.v[pick], strict=True)]
+    assert min(want) == 3.0 < max(want)          # some clamped at the floor, some not
+    np.testing.assert_allclose(got, want, atol=1e-4)
 
 
 def test_flip_codes_equal_flipping_the_input():
