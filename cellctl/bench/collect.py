@@ -82,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     load = os.getloadavg()[0]
     print(f"full-stack collection: {cycles_per_s:.2f} cycles/s over {len(timed) - 1} cycles "
           f"({1 / cycles_per_s:.2f} s per cycle; paper's real cell 12.5 s), motion sped up "
-          f"{args.speedup:g}x, {stored} samples stored, load average {load:.1f} on "
+          f"{args.speedup:g}x, {stored} samples stored of {total} grasps ({args.warmup} warm-up), "
+          f"load average {load:.1f} on "
           f"{os.cpu_count()} CPUs")
     per_state = state_breakdown(changes, grasp_utimes[args.warmup], grasp_utimes[-1],
                                 len(timed) - 1)
