@@ -381,14 +381,14 @@ class SimRunner:
         ends, and is reported, within a millisecond of when it should)."""
         fds = [bus.fileno()]
         if self.drives is not None:
-            fds.append(self.drives.wake_fileno())
+            fds.append(self.drives.wake.fileno())
         moving = self.drives is not None and self.drives.moving
         try:
             ready, _, _ = select.select(fds, [], [], MOVING_PERIOD_S if moving else IDLE_PERIOD_S)
         except (OSError, ValueError):
             ready = []
-        if self.drives is not None and self.drives.wake_fileno() in ready:
-            self.drives.clear_wake()
+        if self.drives is not None and self.drives.wake.fileno() in ready:
+            self.drives.wake.clear()
         bus.drain(0.0)
 
     def step(self) -> None:

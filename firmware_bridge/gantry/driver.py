@@ -16,9 +16,7 @@ and reported, never raised.
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
 import struct
 import threading
 import time
@@ -28,6 +26,7 @@ import can
 import canopen
 from can.interfaces.slcan import slcanBus
 
+from cellctl.bus.wake import WakePipe
 from firmware_bridge.gantry import cia402 as c
 from firmware_bridge.gantry.config import GantryConfig
 
@@ -139,27 +138,9 @@ class GantryDriver:
         self._expected: set[int] = set()
         self._cw = [0, 0, 0]
         self._velocity_written = [-1, -1, -1]
-        # the notifier thread writes a byte here when a statusword changes or an EMCY comes,
-        # so the bridge's loop wakes at once instead of at its next poll
-        self._wake_r, self._wake_w = os.pipe()
-        os.set_blocking(self._wake_r, False)
-        os.set_blocking(self._wake_w, False)
-
-    # --- wake-ups -----------------------------------------------------------------------
-    def wake_fileno(self) -> int:
-        """Readable when drive feedback changed (statusword, EMCY) since `clear_wake()`."""
-        return self._wake_r
-
-    def clear_wake(self) -> None:
-        try:
-            while os.read(self._wake_r, 4096):
-                pass
-        except BlockingIOError:
-            pass
-
-    def _wake(self) -> None:
-        with contextlib.suppress(BlockingIOError):   # pipe full: a wake-up is pending anyway
-            os.write(self._wake_w, b"\0")
+        # set by the notifier thread when a statusword changes or an EMCY comes, so the
+        # bridge's loop wakes at once instead of at its next poll
+        self.wake = WakePipe()
 
     # --- link -----------------------------------------------------------------------
     def open(self) -> None:
@@ -256,7 +237,7 @@ class GantryDriver:
             changed = sw != fb.statusword
             fb.statusword, fb.position, fb.pdo_time = sw, pos, time.monotonic()
             if changed:
-                self._wake()
+                self.wake.set()
         return on_tpdo1
 
     def _make_tpdo2_handler(self, axis: int):
@@ -282,7 +263,7 @@ class GantryDriver:
                            f"({err.get_desc() or 'drive-specific'})"
             self.counters.last_problem = fb.emcy_text
             log.warning("%s", fb.emcy_text)
-            self._wake()
+            self.wake.set()
         return on_emcy
 
     # --- SDO --------------------------------------------------------------------------

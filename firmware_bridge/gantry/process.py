@@ -419,14 +419,14 @@ def run(args: argparse.Namespace) -> int:
     notifier.ready(f"gantry bridge on {bridge.driver.channel}")
     log.info("gantry bridge on %s, LCM %s", bridge.driver.channel, bus.url or "default")
     try:
-        wake = bridge.driver.wake_fileno()
+        wake = bridge.driver.wake.fileno()
         while running:
             try:
                 # wake on a command or on changed drive feedback (target reached, EMCY),
                 # and at least every 10 ms for the status period and the link checks
                 ready, _, _ = select.select([bus.fileno(), wake], [], [], 0.01)
                 if wake in ready:
-                    bridge.driver.clear_wake()
+                    bridge.driver.wake.clear()
                 bus.drain(0.0)
                 bridge.step()
             except Exception:  # a bridge never dies of one bad pass

@@ -143,13 +143,13 @@ def test_tpdo1_at_once_on_a_statusword_change_and_a_wake_up_on_a_set_point(cell)
     time.sleep(0.1)
     drives.tick(0.0)
     time.sleep(0.05)
-    drives.clear_wake()
+    drives.wake.clear()
     before = len(got)
     z.sdo[c.PROFILE_VELOCITY].raw = 100_000
     z.sdo[c.TARGET_POSITION].raw = 290_000             # 300 -> 290 mm
     z.sdo[c.CONTROLWORD].raw = c.ENABLE_OPERATION | c.CW_NEW_SET_POINT
     z.sdo[c.CONTROLWORD].raw = c.ENABLE_OPERATION
-    assert os.read(drives.wake_fileno(), 64), "a new set-point did not wake the runner"
+    assert os.read(drives.wake.fileno(), 64), "a new set-point did not wake the runner"
     assert drives.moving
     deadline = time.monotonic() + 2.0
     while drives.moving and time.monotonic() < deadline:

@@ -21,10 +21,8 @@ the host hears "target reached" when it happens, not up to a period later.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
-import os
 import struct
 import threading
 import time
@@ -35,6 +33,7 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError
 
+from cellctl.bus.wake import WakePipe
 from firmware_bridge.gantry import cia402 as c
 from firmware_bridge.gantry.config import GantryConfig
 
@@ -252,11 +251,9 @@ class GantryDrives:
         self._last_statusword: list[int | None] = [None] * len(self.drives)
         # readable when a drive took a new set-point: the runner's loop wakes and ticks
         # the drives at once instead of at its next idle poll
-        self._wake_r, self._wake_w = os.pipe()
-        os.set_blocking(self._wake_r, False)
-        os.set_blocking(self._wake_w, False)
+        self.wake = WakePipe()
         for drive in self.drives:
-            drive.on_set_point = self._wake
+            drive.on_set_point = self.wake.set
 
     def _boot(self, drive: Cia402Drive) -> None:
         """Boot-up message, then PRE-OPERATIONAL with the heartbeat producer running."""
@@ -272,18 +269,6 @@ class GantryDrives:
             if drive.node.nmt.state == "INITIALISING":
                 self._boot(drive)
         return follow_up
-
-    def _wake(self) -> None:
-        with contextlib.suppress(BlockingIOError):   # pipe full: a wake-up is pending
-            os.write(self._wake_w, b"\0")
-
-    def wake_fileno(self) -> int:
-        return self._wake_r
-
-    def clear_wake(self) -> None:
-        with contextlib.suppress(BlockingIOError):
-            while os.read(self._wake_r, 4096):
-                pass
 
     @property
     def moving(self) -> bool:
@@ -334,6 +319,4 @@ class GantryDrives:
         for drive in self.drives:
             drive.node.nmt.stop_heartbeat()
         self.network.disconnect()
-        for fd in (self._wake_r, self._wake_w):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+        self.wake.close()
