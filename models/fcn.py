@@ -82,8 +82,10 @@ class NetConfig:
     # above the tip, not above the centre (docs/models.md: 3.4 -> ~1 g MAE at 200 coffee
     # samples). "centre": relative to the centre pixel (the paper; bundles before format 3).
     height_ref: str = "tip"
-    grasp_depth_mm: float = 20.0     # cell.toml [motion] grasp_depth_mm
-    min_grasp_z_mm: float = 3.0      # controller.toml min_grasp_z_mm
+    # the packaged cell.toml [motion] grasp_depth_mm and controller.toml min_grasp_z_mm;
+    # training takes them from those files (cellctl.training.pipeline.site_net_config)
+    grasp_depth_mm: float = 20.0
+    min_grasp_z_mm: float = 3.0
     # A linear route from the tip-relative block means straight to the outputs (beside the
     # hidden layer): the mass is close to linear in the food above the tip, and a linear
     # path fits that from 50 samples where a ReLU layer alone does not.

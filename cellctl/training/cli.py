@@ -12,8 +12,7 @@ import torch
 from cellctl.data.store import SampleStore
 from cellctl.training.bundle import write_bundle
 from cellctl.training.dataset import load_dataset
-from cellctl.training.pipeline import TrainConfig, train_models
-from models.fcn import NetConfig
+from cellctl.training.pipeline import TrainConfig, site_net_config, train_models
 
 log = logging.getLogger("training")
 
@@ -43,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"cellctl train: {exc}", file=sys.stderr)
         return 2
     cfg = TrainConfig(seed=args.seed, k_folds=args.folds,
-                      net=NetConfig(height_mode=args.height_mode),
+                      net=site_net_config(height_mode=args.height_mode),
                       progress=not args.no_progress and sys.stderr.isatty())
     try:
         result = train_models(data.rgb, data.height, data.mass, cfg)

@@ -35,12 +35,22 @@ log = logging.getLogger("training")
 MIN_SAMPLES = 10
 
 
+def site_net_config(**overrides: object) -> NetConfig:
+    """The network configuration with the insertion geometry of the cell's configuration
+    (cell.toml grasp_depth_mm, controller.toml min_grasp_z_mm), so that the tip reference
+    the network learns against is the insertion height the controller's PICK will use."""
+    from cellctl.controller.config import load_cell, load_controller
+
+    return NetConfig(**{"grasp_depth_mm": load_cell().grasp_depth_mm,
+                        "min_grasp_z_mm": load_controller().min_grasp_z_mm, **overrides})
+
+
 @dataclass
 class TrainConfig:
     seed: int = 0
     val_fraction: float = 0.2
     k_folds: int = 5
-    net: NetConfig = field(default_factory=NetConfig)
+    net: NetConfig = field(default_factory=site_net_config)
     # at least 300 steps of patience and up to 1200 steps: at 50 samples (2 steps per epoch)
     # the epoch-only patience stopped the mass fit before it had fitted anything
     fit: FitOptions = field(

@@ -112,3 +112,13 @@ def _merge(cfg: TrainConfig, kw: dict) -> TrainConfig:
     cfg.seed = kw.get("seed", cfg.seed)
     cfg.net = kw.get("net", cfg.net)
     return cfg
+
+
+def test_the_network_learns_against_the_configured_insertion_geometry():
+    from cellctl.controller.config import load_cell, load_controller
+    from cellctl.training.pipeline import TrainConfig, site_net_config
+
+    net = TrainConfig().net
+    assert net.grasp_depth_mm == load_cell().grasp_depth_mm
+    assert net.min_grasp_z_mm == load_controller().min_grasp_z_mm
+    assert site_net_config(height_mode="colormap").height_mode == "colormap"
