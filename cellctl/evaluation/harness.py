@@ -50,6 +50,14 @@ def known_methods() -> tuple[str, ...]:
     return tuple(RULES)
 
 
+def tolerance_aware_methods() -> frozenset[str]:
+    """The planner's rules that plan with the order's tolerance (p-success)."""
+    from cellctl.planner.selection import RULES
+
+    return frozenset(n for n, spec in RULES.items()
+                     if getattr(spec.rule, "uses_tolerance", False))
+
+
 @dataclass
 class EvalConfig:
     foods: list[str]
@@ -75,7 +83,9 @@ class EvalConfig:
     # the whole 1000-grasp pool, which covers every tray state the collection went through.
     subsets: str = "first"
     collect_policy: str = "random"  # the controller's collect-mode policy
-    tolerance_pct: float = 0.0      # the orders' tolerance (0: the controller's default)
+    # the orders' tolerance; 0: a rule that plans with the tolerance (p-success) gets one
+    # order per judged tolerance, carrying that tolerance, and is judged at it alone
+    tolerance_pct: float = 0.0
     jobs: int = 2                   # worker processes (1: all in this process)
 
     def __post_init__(self) -> None:
@@ -97,6 +107,13 @@ class EvalConfig:
         if self.jobs < 1:
             raise ValueError(f"jobs must be at least 1, got {self.jobs}")
         self.workdir = Path(self.workdir)
+
+    def order_tolerances(self, method: str) -> list[float]:
+        """The tolerances (%) this method's orders carry, one cell each; [0.0] for a rule
+        that does not plan with the tolerance (the controller's default is sent)."""
+        if method not in tolerance_aware_methods():
+            return [0.0]
+        return [self.tolerance_pct] if self.tolerance_pct else list(self.tolerances)
 
     def attempts_for(self, method: str) -> int:
         return int(self.attempts_by_method.get(method, self.attempts))
@@ -264,6 +281,7 @@ class CellTask:
     target: Target
     bundle: str          # '' for a model-free rule
     bundle_version: str
+    order_tol: float = 0.0   # the orders' tolerance (%); 0: the controller's default
 
 
 def _cell_fingerprint(cfg: EvalConfig, task: CellTask, food: str) -> str:
@@ -271,13 +289,15 @@ def _cell_fingerprint(cfg: EvalConfig, task: CellTask, food: str) -> str:
                         "method": task.method, "size": task.size,
                         "target": asdict(task.target), "attempts": cfg.attempts_for(task.method),
                         "collect_n": cfg.collect_n, "switch": cfg.switch_below_g,
-                        "policy": cfg.collect_policy, "tolerance": cfg.tolerance_pct,
+                        "policy": cfg.collect_policy, "tolerance": task.order_tol,
                         "bundle": task.bundle_version})
 
 
 def _cell_path(cfg: EvalConfig, layout: RunLayout, task: CellTask, food: str) -> Path:
     stored_as = task.method if (cfg.subsets == "first" or task.method in SIZE_INDEPENDENT) \
         else f"{task.method}.{cfg.subsets}"
+    if task.order_tol:
+        stored_as += f"@{task.order_tol:g}pct"
     return layout.cell_file(food, task.seed, stored_as, task.size, task.target.label)
 
 
@@ -306,13 +326,13 @@ def run_cell(cfg: EvalConfig, task: CellTask) -> tuple[CellResult, int, float]:
                                  bundle=task.bundle or None)
     try:
         attempts = run_attempts(cell, task.method, task.target.grams,
-                                cfg.attempts_for(task.method), cfg.tolerance_pct)
+                                cfg.attempts_for(task.method), task.order_tol)
         cycles, cycle_wall = cell.cycles, cell.wall_s
     finally:
         cell.close()
     result = CellResult(food, task.seed, task.size, task.method, task.target.label,
                         task.t_index, task.target.grams, attempts, time.perf_counter() - t0,
-                        _cell_fingerprint(cfg, task, food))
+                        _cell_fingerprint(cfg, task, food), task.order_tol)
     atomic_write_json(_cell_path(cfg, layout, task, food), result.to_json())
     return result, cycles, cycle_wall
 
@@ -392,17 +412,21 @@ class Evaluation:
                 self.cycle_wall_s += cfg.collect_n / c.cycles_per_s
         targets = food_targets(cfg, food, collections)
         log.info("%s targets: %s", food, ", ".join(f"{t.label} {t.grams:g} g" for t in targets))
-        n_cells = len(cfg.seed_list) * len(targets) * (len(fixed) + len(learned) * len(cfg.sizes))
+        orders = {m: len(cfg.order_tolerances(m)) for m in cfg.methods}
+        n_cells = len(cfg.seed_list) * len(targets) * (
+            sum(orders[m] for m in fixed) + sum(orders[m] for m in learned) * len(cfg.sizes))
         bar = tqdm(total=n_cells, desc=f"eval {food}", unit="cell", disable=not cfg.progress)
         t1 = time.perf_counter()
-        fixed_tasks = [CellTask(spec, seed, method, 0, t_index, target, "", "none")
+        fixed_tasks = [CellTask(spec, seed, method, 0, t_index, target, "", "none", tol)
                        for seed in cfg.seed_list for method in fixed
+                       for tol in cfg.order_tolerances(method)
                        for t_index, target in enumerate(targets)]
 
         def learned_tasks(seed: int, size: int, bundle: tuple[str, str, float]) -> list[CellTask]:
             path, version, _ = bundle
-            return [CellTask(spec, seed, method, size, t_index, target, path, version)
-                    for method in learned for t_index, target in enumerate(targets)]
+            return [CellTask(spec, seed, method, size, t_index, target, path, version, tol)
+                    for method in learned for tol in cfg.order_tolerances(method)
+                    for t_index, target in enumerate(targets)]
 
         results: list[tuple[CellResult, int, float]] = []
         if pool is None:
@@ -428,7 +452,8 @@ class Evaluation:
         bar.close()
         self.timings[f"{food}.train_and_attempts_s"] = time.perf_counter() - t1
         cells_out = sorted((c for c, _, _ in results),
-                           key=lambda c: (c.seed, c.method, c.size, c.target_index))
+                           key=lambda c: (c.seed, c.method, c.size, c.target_index,
+                                          c.order_tol_pct))
         self.cycles += sum(n for _, n, _ in results)
         self.cycle_wall_s += sum(w for _, _, w in results)
         self.timings[f"{food}.total_s"] = time.perf_counter() - t0

@@ -1,8 +1,10 @@
 """The result schema: per-attempt results, per-cell results, and the JSON records.
 
 A *cell* is one (food, seed, size, method, target) run of attempts; it is judged at every
-tolerance. A *record* is what `--json` writes: one per food x size x method x target x
-tolerance, pooled over seeds, with a Wilson interval (see `stats`).
+tolerance, except the cells of a rule that plans with the order's tolerance (p-success):
+those carry the tolerance their order did (`order_tol_pct`) and are judged at it alone.
+A *record* is what `--json` writes: one per food x size x method x target x tolerance,
+pooled over seeds, with a Wilson interval (see `stats`).
 """
 
 from __future__ import annotations
@@ -62,6 +64,12 @@ class CellResult:
     attempts: list[Attempt] = field(default_factory=list)
     wall_s: float = 0.0
     fingerprint: str = ""
+    order_tol_pct: float = 0.0   # the tolerance the order carried (%); 0: the default
+
+    def judged_at(self, tol_pct: float) -> bool:
+        """Whether this cell counts at this tolerance: a cell whose order carried a
+        tolerance counts only at that one."""
+        return not self.order_tol_pct or self.order_tol_pct == tol_pct
 
     def successes(self, tol_pct: float) -> int:
         return sum(judge(a.measured_g, self.target_g, tol_pct) for a in self.attempts)
@@ -104,8 +112,10 @@ def aggregate(cells: list[CellResult], sizes: list[int],
         if any(c.target_g != target_g for c in group):
             # data-derived targets can differ per seed; the record shows the seed mean
             target_g = _mean([c.target_g for c in group])
-        all_attempts = [a for c in group for a in c.attempts]
+        full_group = group
         for tol in tolerances:
+            group = [c for c in full_group if c.judged_at(tol)] or full_group
+            all_attempts = [a for c in group for a in c.attempts]
             per_seed = [(c.successes(tol), len(c.attempts)) for c in group]
             successes, n, rate, low, high = pooled_rate(per_seed)
             rec: dict[str, Any] = {
@@ -128,6 +138,7 @@ def aggregate(cells: list[CellResult], sizes: list[int],
                 "min_candidates": min((a.candidates for a in all_attempts if a.candidates),
                                       default=0),
                 "size_independent": method in SIZE_INDEPENDENT,
+                "order_tol_pct": sorted({c.order_tol_pct for c in group}),
                 "judged_by": "scale readings (whole grams)",
             }
             rec["rate_header_g"] = rec["successes_header_g"] / n if n else math.nan

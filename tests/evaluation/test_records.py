@@ -50,6 +50,31 @@ def test_size_independent_methods_appear_under_every_size() -> None:
     assert all(r["size_independent"] for r in oracle)
 
 
+def test_a_cell_whose_order_carried_a_tolerance_is_judged_at_it_alone() -> None:
+    # p-success plans with the order's tolerance: its 5 % order is judged at 5 %, its 10 %
+    # order at 10 %; a rule without a tolerance is one cell judged at both
+    at5 = _cell(0, "p-success", 50, [22, 22])
+    at5.order_tol_pct = 5.0
+    at10 = _cell(0, "p-success", 50, [24, 24, 24])
+    at10.order_tol_pct = 10.0
+    recs = aggregate([at5, at10, _cell(0, "oracle", 0, [22, 24])], sizes=[50])
+    by = {(r["method"], r["tol_pct"]): r for r in recs}
+    assert by[("p-success", 5.0)]["attempts"] == 2 and by[("p-success", 5.0)]["rate"] == 1.0
+    assert by[("p-success", 5.0)]["order_tol_pct"] == [5.0]
+    assert by[("p-success", 10.0)]["attempts"] == 3 and by[("p-success", 10.0)]["rate"] == 1.0
+    assert by[("oracle", 5.0)]["successes"] == 1 and by[("oracle", 10.0)]["successes"] == 2
+
+
+def test_only_rules_that_plan_with_the_tolerance_get_an_order_per_tolerance() -> None:
+    from cellctl.evaluation.harness import EvalConfig
+
+    cfg = EvalConfig(foods=["coffee"], methods=["baseline", "p-success"])
+    assert cfg.order_tolerances("p-success") == [5.0, 10.0]
+    assert cfg.order_tolerances("baseline") == [0.0]
+    fixed = EvalConfig(foods=["coffee"], methods=["p-success"], tolerance_pct=7.0)
+    assert fixed.order_tolerances("p-success") == [7.0]
+
+
 def test_validate_names_the_problem() -> None:
     rec = aggregate([_cell(0, "ee", 50, [22])], sizes=[50])[0]
     bad = dict(rec)
