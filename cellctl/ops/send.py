@@ -8,7 +8,9 @@
 
 Every message carries this sender's id, a sequence number (the wall clock in
 microseconds, so it keeps growing across runs of this command) and a timestamp; it is
-signed with HMAC-SHA256 when the site sets CELLCTL_COMMAND_KEY.
+signed with HMAC-SHA256 when the site sets its key: the variable that controller.toml's
+`security.key_env` names (CELLCTL_COMMAND_KEY unless the site renamed it), the same one
+the controller reads.
 """
 
 from __future__ import annotations
@@ -96,12 +98,24 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--order-id", default=None)
     parser.add_argument("--no-start", action="store_true", help="serve: queue the order only")
     parser.add_argument("--sender", default=None, help="sender id (default: cli@host:pid)")
+    parser.add_argument("--config", default=None,
+                        help="the controller.toml whose security.key_env names the key "
+                             "variable (default: packaged)")
     parser.add_argument("--wait-s", type=float, default=2.0,
                         help="wait this long for the cell's state after sending (0: don't)")
 
 
+def operator_key(config: str | None = None) -> str:
+    """The site key as the controller reads it: the variable named by controller.toml's
+    security.key_env ('' when unset: an unsigned development cell)."""
+    from cellctl.bus.signing import key_from_env
+    from cellctl.controller.config import load_controller
+
+    return key_from_env(load_controller(config).key_env)
+
+
 def run(args: argparse.Namespace) -> int:
-    key = os.environ.get("CELLCTL_COMMAND_KEY", "")
+    key = operator_key(args.config)
     bus = Bus(args.url)
     messages: list[tuple[str, object]] = []
     if args.action == "serve":

@@ -8,14 +8,13 @@ drive the cell through it and nothing else.
 from __future__ import annotations
 
 import logging
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from cellctl.bus import Bus, channels
 from cellctl.msgs import cell_command_t, cell_state_t, grasp_result_t
-from cellctl.ops.send import make_command, make_order
+from cellctl.ops.send import make_command, make_order, operator_key
 
 log = logging.getLogger("session")
 
@@ -30,7 +29,7 @@ class SessionError(RuntimeError):
 class CellSession:
     bus: Bus
     sender: str = "cellctl-session"
-    key: str = field(default_factory=lambda: os.environ.get("CELLCTL_COMMAND_KEY", ""))
+    key: str = field(default_factory=lambda: operator_key())
     state: cell_state_t | None = None
     grasps: list[grasp_result_t] = field(default_factory=list)
     on_grasp: Callable[[grasp_result_t], None] | None = None

@@ -27,3 +27,20 @@ def test_signed_orders_pass_a_keyed_guard_and_tampering_is_caught():
     assert guard.check(forged, time.time()) == "bad signature"
     unsigned = make_order(22.0, 3, "coffee", "ee", sender="line")
     assert "unsigned" in guard.check(unsigned, time.time())
+
+
+def test_the_operator_signs_with_the_variable_the_controller_reads(tmp_path, monkeypatch):
+    # a site that renames security.key_env: `cellctl order` and sessions follow it, so
+    # their orders pass the controller's guard instead of going out unsigned
+    from cellctl.controller.config import DEFAULT_CONTROLLER, load_controller
+    from cellctl.ops.send import operator_key
+
+    config = tmp_path / "controller.toml"
+    text = DEFAULT_CONTROLLER.read_text()
+    config.write_text(text.replace('key_env = "CELLCTL_COMMAND_KEY"', 'key_env = "LINE7_KEY"'))
+    assert load_controller(config).key_env == "LINE7_KEY"
+    monkeypatch.setenv("CELLCTL_COMMAND_KEY", "not-this-one")
+    monkeypatch.setenv("LINE7_KEY", "line-7")
+    assert operator_key(str(config)) == "line-7"
+    monkeypatch.delenv("CELLCTL_COMMAND_KEY")
+    assert operator_key() == ""
