@@ -145,15 +145,21 @@ class PlannerService:
 
     def __init__(self, bus: Bus, bundles_dir: str | Path, oracle_timeout_s: float = 2.0,
                  watch_period_s: float = 2.0, dense: bool = True,
-                 store_path: str | Path | None = None) -> None:
+                 store_path: str | Path | None = None,
+                 cell_path: str | Path | None = None) -> None:
+        """cell_path: the cell.toml the controller runs with (default: packaged), for the
+        grasp points' edge margin and the explore rule's gripper geometry."""
+        from cellctl.config.cell import load_cell
+
         self.bus = bus
         self.directory = BundleDirectory(Path(bundles_dir))
-        self.planner = Planner(dense=dense)
+        cell = load_cell(cell_path)
+        self.planner = Planner(dense=dense, edge_margin_mm=cell.edge_margin_mm)
         if store_path:   # the explore collection rule learns from the samples stored so far
             from cellctl.planner.explore import ExploreScorer, StoreFeed
             from cellctl.training.physics import geometry_from_config
 
-            geo = geometry_from_config()
+            geo = geometry_from_config(cell=cell)
             self.planner.rule_scorers["explore"] = ExploreScorer(StoreFeed(store_path, geo), geo)
         self.oracle = BusOracle(bus, oracle_timeout_s)
         self.watch_period_s = watch_period_s
@@ -297,6 +303,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--oracle-timeout", type=float, default=2.0)
     parser.add_argument("--store", default=None,
                         help="the sample store (SQLite), read by the explore collection rule")
+    parser.add_argument("--cell", default=None,
+                        help="cell.toml, as the controller's --cell (default: packaged)")
     parser.add_argument("--per-patch", action="store_true",
                         help="score per patch instead of densely (slow; for comparison)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -306,7 +314,7 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(max(1, args.threads))
     bus = Bus(args.url)
     service = PlannerService(bus, args.bundles, args.oracle_timeout, dense=not args.per_patch,
-                             store_path=args.store)
+                             store_path=args.store, cell_path=args.cell)
     notifier = SystemdNotifier()
     stop = {"now": False}
 

@@ -41,14 +41,16 @@ GEOMETRY_SIGMA = 0.15
 
 
 def geometry_from_config(prior_scale: float | tuple[float, float] = 1.0,
-                         net: NetConfig | None = None) -> GripperGeometry:
+                         net: NetConfig | None = None, cell: object | None = None
+                         ) -> GripperGeometry:
     """The datasheet gripper of the site's cell.toml ([gripper.fingers]; GripperGeometry's
     defaults where it does not say), with
     the insertion rule of the network's configuration; prior_scale (footprint, hold) makes
-    the prior's geometry deliberately wrong for the robustness evaluation."""
+    the prior's geometry deliberately wrong for the robustness evaluation. cell: a loaded
+    cell.toml (default: the packaged one)."""
     from cellctl.controller.config import load_cell
 
-    cell = load_cell()
+    cell = cell if cell is not None else load_cell()
     fingers = getattr(getattr(cell, "gripper", None), "fingers", None)   # cell.toml
     fields = {}
     for ours, theirs in (("span_mm", "span_mm"), ("width_mm", "width_mm"),

@@ -135,3 +135,15 @@ def test_heartbeat_says_what_is_served(bus, bundle_dir):
     bus.drain()
     assert beats and beats[-1].status == device_health_t.OK
     assert "coffee (coffee-test)" in beats[-1].message
+
+
+def test_the_cell_file_sets_the_grasp_points_edge_margin(bus, bundle_dir, tmp_path):
+    # --cell: the planner keeps its candidates as far from the walls as the site's cell.toml
+    # says, the margin the controller's own random points keep
+    from cellctl.config.cell import DEFAULT_CELL
+
+    site = tmp_path / "cell.toml"
+    site.write_text(DEFAULT_CELL.read_text().replace("edge_margin_mm = 35.0",
+                                                     "edge_margin_mm = 42.5"))
+    assert PlannerService(bus, bundle_dir, cell_path=site).planner.edge_margin_mm == 42.5
+    assert PlannerService(bus, bundle_dir).planner.edge_margin_mm == 35.0
