@@ -24,6 +24,7 @@ from cellctl.controller.controller import Controller
 from cellctl.mocks.cell import MockCell
 from cellctl.mocks.script import Rule
 from cellctl.msgs import cell_command_t, cell_state_t, grasp_result_t, order_t
+from cellctl.ops.send import make_command, make_order
 from cellctl.sim.devices.loop import EventLoop
 
 
@@ -102,13 +103,9 @@ class Rig:
 
     def command(self, command: int, mode: str = "", cycles: int = 0, sender: str = "test",
                 **overrides: object) -> cell_command_t:
-        msg = cell_command_t()
-        msg.utime = self.clock.utime()
-        msg.sender_id = sender
-        msg.seq = self.next_seq()
-        msg.command = command
-        msg.mode = mode
-        msg.cycles = cycles
+        msg = make_command(command, mode, cycles, sender, utime=self.clock.utime(),
+                           seq=self.next_seq())
+        msg.sender_id = sender        # as given, even empty: tests send bad ones on purpose
         self._finish(msg, overrides)
         self.bus.publish(ch.CELL_COMMAND, msg)
         return msg
@@ -127,16 +124,9 @@ class Rig:
     def order(self, target_g: float = 22.0, count: int = 1, rule: str = "baseline",
               order_id: str = "o1", food: str = "coffee", tolerance_pct: float = 10.0,
               **overrides: object) -> order_t:
-        msg = order_t()
-        msg.utime = self.clock.utime()
-        msg.sender_id = "test"
-        msg.seq = self.next_seq()
-        msg.order_id = order_id
-        msg.food = food
-        msg.target_g = target_g
-        msg.count = count
-        msg.tolerance_pct = tolerance_pct
-        msg.rule = rule
+        msg = make_order(target_g, count, food, rule, tolerance_pct, order_id, "test",
+                         utime=self.clock.utime(), seq=self.next_seq())
+        msg.order_id = order_id       # as given, even empty: tests send bad ones on purpose
         self._finish(msg, overrides)
         self.bus.publish(ch.ORDER, msg)
         return msg

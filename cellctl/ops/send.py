@@ -46,16 +46,17 @@ def next_seq() -> int:
     return _last_seq
 
 
-def make_command(command: str, mode: str = "", cycles: int = 0, sender: str | None = None,
+def make_command(command: str | int, mode: str = "", cycles: int = 0, sender: str | None = None,
                  key: str = "", order_id: str = "", utime: int | None = None,
                  seq: int | None = None) -> cell_command_t:
     """A cell command, signed when a key is given; stamped with the wall clock and this
-    process's next seq unless a caller on another clock (the in-process cell) gives them."""
+    process's next seq unless a caller on another clock (the in-process cell) gives them.
+    command: a name of COMMANDS, or a cell_command_t code."""
     msg = cell_command_t()
     msg.utime = int(time.time() * 1e6) if utime is None else utime
     msg.sender_id = sender or default_sender()
     msg.seq = next_seq() if seq is None else seq
-    msg.command = COMMANDS[command]
+    msg.command = COMMANDS[command] if isinstance(command, str) else int(command)
     msg.mode = mode
     msg.cycles = cycles
     msg.order_id = order_id

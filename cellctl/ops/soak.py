@@ -184,16 +184,12 @@ class Soak:
         self.failed_recoveries = 0
 
     def command(self, command: int, mode: str = "", cycles: int = 0) -> None:
-        from cellctl.bus.signing import key_from_env
-        from cellctl.controller.auth import sign
+        from cellctl.ops.send import make_command, operator_key
 
-        msg = cell_command_t()
         self._seq += 1
-        msg.utime, msg.sender_id, msg.seq = time.time_ns() // 1000, SENDER, self._seq
-        msg.command, msg.mode, msg.cycles = command, mode, cycles
-        key = key_from_env()
-        msg.signature = sign(msg, key) if key else ""
-        self.bus.publish(channels.CELL_COMMAND, msg)
+        self.bus.publish(channels.CELL_COMMAND,
+                         make_command(command, mode, cycles, SENDER, operator_key(),
+                                      seq=self._seq))
 
     def sim_fault(self, device: str, fault: str, duration_s: float) -> None:
         msg = sim_fault_t()
