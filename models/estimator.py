@@ -171,7 +171,7 @@ class ModelSet:
             r, h = crop_patches(rgb_img, height_img, us[start:start + batch],
                                 vs[start:start + batch])
             parts.append(self.patch_scores(r, h, batch))
-        return _concat(parts)
+        return concat_scores(parts)
 
     @torch.no_grad()
     def dense_scores(self, rgb_img: np.ndarray, height_img: np.ndarray, us: np.ndarray,
@@ -255,7 +255,7 @@ class ModelSet:
         return scores
 
 
-def _concat(parts: list[Scores]) -> Scores:
+def concat_scores(parts: list[Scores]) -> Scores:
     if not parts:
         empty = np.zeros(0)
         return Scores(empty, empty, empty, empty)

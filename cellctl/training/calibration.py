@@ -14,6 +14,11 @@ samples, which come from later, emptier tray states than anything in training:
 
     cellctl calibration --db samples.sqlite --food sesame --sizes 20,50,200 [--later 300]
                         [--prior-scale 1.25] [--plot reliability.png] [--json out.json]
+
+With `--bundles DIR` nothing is trained: the bundles DIR/n<N> already trained on the first N
+grasps of the store (the layout of `cellctl eval --workdir W`: W/<food>/seed<k>/bundles)
+are scored instead. `--db` and `--bundles` may be repeated in pairs (one per evaluation
+seed); the figures are then pooled over all the pairs' later grasps.
 """
 
 from __future__ import annotations
@@ -26,13 +31,17 @@ from pathlib import Path
 
 import numpy as np
 
-from cellctl.training.pipeline import TrainConfig, later_metrics, train_models
+from cellctl.training.pipeline import TrainConfig, later_figures, later_metrics, train_models
 
 COVERAGES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.68, 0.8, 0.9, 0.95, 0.99)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--db", required=True, help="sample store (SQLite file)")
+    parser.add_argument("--db", required=True, action="append",
+                        help="sample store (SQLite file); repeat with --bundles to pool")
+    parser.add_argument("--bundles", action="append", default=None,
+                        help="score the bundles DIR/n<N> trained on this store's first N "
+                             "grasps instead of training (one per --db)")
     parser.add_argument("--food", required=True, help="food name in the store")
     parser.add_argument("--sizes", default="20,50,200",
                         help="training sizes, comma-separated (default 20,50,200)")
@@ -109,6 +118,45 @@ def measure(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray, sizes: list[i
     return rows
 
 
+def measure_bundles(stores: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                    bundle_dirs: list[Path], sizes: list[int], later: int) -> list[dict]:
+    """The figures of `measure` for bundles already trained on each store's first N grasps
+    (bundle_dirs[i] / f"n{N}"), pooled over the (store, bundles) pairs."""
+    from models.bundle import BundleError, load_bundle
+    from models.estimator import concat_scores
+
+    rows = []
+    for n in sizes:
+        scores, masses, means, gates = [], [], [], []
+        for (rgb, height, mass), root in zip(stores, bundle_dirs, strict=True):
+            path = Path(root) / f"n{n}"
+            try:
+                bundle = load_bundle(path)
+            except BundleError as exc:
+                raise ValueError(f"no bundle of {n} samples in {root}: {exc}") from exc
+            trained = int(bundle.meta.get("sizes", {}).get("samples", -1))
+            if trained != n:
+                raise ValueError(f"{path} was trained on {trained} samples, not {n}")
+            held = slice(n, min(len(mass), n + later))
+            if held.stop - n < 10:
+                raise ValueError(f"{n} training samples leave fewer than 10 later ones in a "
+                                 f"store of {len(mass)}")
+            models = bundle.models
+            scores.append(models.patch_scores(rgb[held], height[held]))
+            masses.append(np.asarray(mass[held], np.float64))
+            means.append(np.full(len(masses[-1]), models.mass_mean))
+            gates.append(models.physics.gate if models.physics else np.nan)
+        s, m = concat_scores(scores), np.concatenate(masses)
+        row = {"size": n, "train_s": float("nan"), "pooled_over": len(stores),
+               **later_figures(s, m, np.concatenate(means))}
+        if s.pred_mean is not None:
+            row["reliability"] = reliability(s.pred_mean, s.pred_std, m)
+            row["by_mass"] = by_mass_third(s.pred_mean, s.pred_std, m)
+            row["gate"] = float(np.nanmean(gates))
+        rows.append(row)
+    return rows
+
+
 def plot(rows: list[dict], title: str, path: str) -> None:
     import matplotlib
 
@@ -139,16 +187,28 @@ def run(args: argparse.Namespace) -> int:
     try:
         sizes = [int(s) for s in str(args.sizes).split(",") if s.strip()]
         scale = parse_scale(args.prior_scale)
-        if not Path(args.db).is_file():
-            raise ValueError(f"sample store {args.db} does not exist")
-        with SampleStore(args.db) as store:
-            data = load_dataset(store, args.food)
-        rows = measure(data.rgb, data.height, data.mass, sizes, args.later, args.seed, scale)
+        if args.bundles and len(args.bundles) != len(args.db):
+            raise ValueError(f"{len(args.db)} --db but {len(args.bundles)} --bundles: give "
+                             "one bundle directory per store")
+        if not args.bundles and len(args.db) > 1:
+            raise ValueError("several --db pool only bundles already trained (--bundles)")
+        stores = []
+        for db in args.db:
+            if not Path(db).is_file():
+                raise ValueError(f"sample store {db} does not exist")
+            with SampleStore(db) as store:
+                data = load_dataset(store, args.food)
+            stores.append((data.rgb, data.height, data.mass))
+        if args.bundles:
+            rows = measure_bundles(stores, [Path(b) for b in args.bundles], sizes, args.later)
+        else:
+            rows = measure(*stores[0], sizes, args.later, args.seed, scale)
     except (ValueError, KeyError, OSError) as exc:
         print(f"cellctl calibration: {exc}", file=sys.stderr)
         return 2
-    print(f"{args.food}: trained on the first N grasps, scored on the next {args.later} "
-          f"(later tray states); prior scale {args.prior_scale}")
+    how = (f"bundles trained on the first N grasps of {len(args.db)} store(s), pooled"
+           if args.bundles else f"trained on the first N grasps, prior scale {args.prior_scale}")
+    print(f"{args.food}: {how}; scored on the next {args.later} (later tray states)")
     print(f"{'N':>5} {'later':>5} {'prior':>7} {'prior+c':>7} {'CNN':>7} {'mean':>7} "
           f"{'in68':>5} {'in95':>5} {'gate':>5} {'train s':>7}")
     for r in rows:
@@ -167,6 +227,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"reliability plot {args.plot}")
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"food": args.food, "db": args.db, "prior_scale": args.prior_scale,
-                       "rows": rows}, fh, indent=1)
+            json.dump({"food": args.food, "db": args.db, "bundles": args.bundles,
+                       "prior_scale": args.prior_scale, "rows": rows}, fh, indent=1)
     return 0

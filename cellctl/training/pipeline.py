@@ -181,13 +181,18 @@ def later_metrics(models: ModelSet, rgb: np.ndarray, height: np.ndarray,
                   mass: np.ndarray) -> dict:
     """Every model's error on grasps it never saw from later tray states, and how often the
     measured mass fell inside the predictive 68 % / 95 % intervals."""
+    return later_figures(models.patch_scores(rgb, height), mass, models.mass_mean)
+
+
+def later_figures(s, mass: np.ndarray, train_mean: float | np.ndarray) -> dict:
+    """later_metrics from scores `s` (models.estimator.Scores, possibly several models'
+    concatenated) and the training mean(s) behind them."""
     from models.physics import interval
 
-    s = models.patch_scores(rgb, height)
     mass = np.asarray(mass, np.float64)
     out = {"n": int(len(mass)),
            "cnn_mae_g": float(np.mean(np.abs(s.mass - mass))),
-           "predict_mean_mae_g": float(np.mean(np.abs(mass - models.mass_mean)))}
+           "predict_mean_mae_g": float(np.mean(np.abs(mass - train_mean)))}
     if s.pred_mean is not None:
         out["prior_mae_g"] = float(np.mean(np.abs(s.prior - mass)))
         out["physics_mae_g"] = float(np.mean(np.abs(s.pred_mean - mass)))

@@ -113,6 +113,52 @@ def test_cli_trains_from_the_store_and_writes_a_bundle(tmp_path, data, monkeypat
     assert cli.run(bad) == 2
 
 
+def test_calibration_scores_trained_bundles_and_pools_stores(tmp_path, data, monkeypatch):
+    # `cellctl calibration --bundles`: the eval's bundles (DIR/n<N>) scored on the grasps
+    # after their first N, no training; repeated --db/--bundles pairs pool the grasps
+    from cellctl.data.store import Sample, SampleStore
+    from cellctl.training import calibration, cli
+
+    rgb, h, m = data
+    db = tmp_path / "samples.db"
+    with SampleStore(db) as store:
+        for i in range(70):
+            store.add(Sample(food="coffee", mode="collect", run_id="r", cycle=i, pick_tray=0,
+                             x_mm=100.0, y_mm=100.0, z_mm=50.0, u_px=100.0, v_px=100.0,
+                             pick_delta_g=float(m[i]), place_delta_g=float(m[i]),
+                             mass_g=float(m[i]), spill=False, patch_rgb=rgb[i],
+                             patch_height=h[i]))
+    monkeypatch.setattr(cli, "TrainConfig", lambda **kw: _merge(tiny_config(), kw))
+    parser = __import__("argparse").ArgumentParser()
+    cli.configure(parser)
+    bundles = tmp_path / "bundles"
+    assert cli.run(parser.parse_args(["--db", str(db), "--food", "coffee", "--size", "50",
+                                      "--out", str(bundles / "n50"), "--no-progress"])) == 0
+    stored = json.loads((bundles / "n50" / "bundle.json").read_text())["metrics"]["later"]
+
+    cal = __import__("argparse").ArgumentParser()
+    calibration.configure(cal)
+    one, two = tmp_path / "one.json", tmp_path / "two.json"
+    assert calibration.run(cal.parse_args(["--db", str(db), "--food", "coffee", "--sizes",
+                                           "50", "--bundles", str(bundles),
+                                           "--json", str(one)])) == 0
+    row = json.loads(one.read_text())["rows"][0]
+    assert row["n"] == stored["n"] == 20       # the 20 grasps after the first 50
+    for key in ("cnn_mae_g", "prior_mae_g", "physics_mae_g", "inside_68", "inside_95"):
+        assert row[key] == pytest.approx(stored[key])
+    assert calibration.run(cal.parse_args(
+        ["--db", str(db), "--db", str(db), "--food", "coffee", "--sizes", "50",
+         "--bundles", str(bundles), "--bundles", str(bundles), "--json", str(two)])) == 0
+    pooled = json.loads(two.read_text())["rows"][0]
+    assert pooled["n"] == 40 and pooled["inside_68"] == pytest.approx(row["inside_68"])
+    mismatched = cal.parse_args(["--db", str(db), "--db", str(db), "--food", "coffee",
+                                 "--sizes", "50", "--bundles", str(bundles)])
+    assert calibration.run(mismatched) == 2
+    absent = cal.parse_args(["--db", str(db), "--food", "coffee", "--sizes", "20",
+                             "--bundles", str(bundles)])
+    assert calibration.run(absent) == 2
+
+
 def _merge(cfg: TrainConfig, kw: dict) -> TrainConfig:
     cfg.seed = kw.get("seed", cfg.seed)
     cfg.net = kw.get("net", cfg.net)
