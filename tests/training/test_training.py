@@ -77,20 +77,27 @@ def test_split_holds_out_a_validation_set_and_refuses_tiny_data():
         split(5, 0.2, np.random.default_rng(0))
 
 
-def test_cli_trains_from_the_store_and_writes_a_bundle(tmp_path, data, monkeypatch):
+def sample_store(db, data, n: int):
+    """A sample store holding the first n synthetic patches as collect samples."""
     from cellctl.data.store import Sample, SampleStore
-    from cellctl.training import cli
-    from models.bundle import load_bundle
 
     rgb, h, m = data
-    db = tmp_path / "samples.db"
     with SampleStore(db) as store:
-        for i in range(60):
+        for i in range(n):
             store.add(Sample(food="coffee", mode="collect", run_id="r", cycle=i, pick_tray=0,
                              x_mm=100.0, y_mm=100.0, z_mm=50.0, u_px=100.0, v_px=100.0,
                              pick_delta_g=float(m[i]), place_delta_g=float(m[i]),
                              mass_g=float(m[i]), spill=False, patch_rgb=rgb[i],
                              patch_height=h[i]))
+    return db
+
+
+def test_cli_trains_from_the_store_and_writes_a_bundle(tmp_path, data, monkeypatch):
+    from cellctl.training import cli
+    from models.bundle import load_bundle
+
+    rgb, h, m = data
+    db = sample_store(tmp_path / "samples.db", data, 60)
     monkeypatch.setattr(cli, "TrainConfig", lambda **kw: _merge(tiny_config(), kw))
     out = tmp_path / "bundle"
     parser = __import__("argparse").ArgumentParser()
@@ -116,18 +123,10 @@ def test_cli_trains_from_the_store_and_writes_a_bundle(tmp_path, data, monkeypat
 def test_calibration_scores_trained_bundles_and_pools_stores(tmp_path, data, monkeypatch):
     # `cellctl calibration --bundles`: the eval's bundles (DIR/n<N>) scored on the grasps
     # after their first N, no training; repeated --db/--bundles pairs pool the grasps
-    from cellctl.data.store import Sample, SampleStore
     from cellctl.training import calibration, cli
 
     rgb, h, m = data
-    db = tmp_path / "samples.db"
-    with SampleStore(db) as store:
-        for i in range(70):
-            store.add(Sample(food="coffee", mode="collect", run_id="r", cycle=i, pick_tray=0,
-                             x_mm=100.0, y_mm=100.0, z_mm=50.0, u_px=100.0, v_px=100.0,
-                             pick_delta_g=float(m[i]), place_delta_g=float(m[i]),
-                             mass_g=float(m[i]), spill=False, patch_rgb=rgb[i],
-                             patch_height=h[i]))
+    db = sample_store(tmp_path / "samples.db", data, 70)
     monkeypatch.setattr(cli, "TrainConfig", lambda **kw: _merge(tiny_config(), kw))
     parser = __import__("argparse").ArgumentParser()
     cli.configure(parser)
