@@ -47,8 +47,20 @@ def summary_lines(records: list[dict]) -> list[str]:
                 lines.append(f"| {size} | {tol:g} % | "
                              + " | ".join(f"{rate(m):.2f}" for m in methods)
                              + f" | {best:.2f} | {ps:.2f} |")
-        lines.append("")
+        lines += ["", below_random_line(means, food), ""]
     return lines
+
+
+def below_random_line(means: dict[tuple[str, int, str, float], float], food: str) -> str:
+    """Which learned rules fell below random grasping (mean over the targets), where."""
+    below = []
+    for (f, size, m, tol), rate in sorted(means.items()):
+        floor = means.get((f, size, "random", tol))
+        if f == food and m in LEARNED and floor is not None and rate < floor:
+            below.append(f"{m} at {size} samples, {tol:g} % ({rate:.3f} < {floor:.3f})")
+    if not below:
+        return f"Every learned rule at or above random grasping on {food}."
+    return f"Below random grasping on {food}: " + "; ".join(below) + "."
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

@@ -19,3 +19,12 @@ def test_the_best_learned_rule_is_divided_by_the_oracle_on_the_same_trays():
     row = next(line for line in summary_lines(records) if line.startswith("| 20 | 10 %"))
     # random 0.2, baseline 0.3, p-success 0.6, oracle 0.8: best learned / oracle = 0.75
     assert row == "| 20 | 10 % | 0.20 | 0.30 | 0.60 | 0.80 | 0.75 | 0.75 |"
+
+
+def test_it_names_every_learned_rule_that_fell_below_random():
+    records = [_rec("random", 0, 0.3), _rec("baseline", 0, 0.2), _rec("p-success", 0, 0.9),
+               _rec("oracle", 0, 1.0)]
+    lines = summary_lines(records)
+    assert "Below random grasping on bean: baseline at 20 samples, 10 % (0.200 < 0.300)." in lines
+    fine = summary_lines([_rec("random", 0, 0.3), _rec("p-success", 0, 0.9)])
+    assert "Every learned rule at or above random grasping on bean." in fine
