@@ -318,8 +318,20 @@ class GripperDriver:
         )
 
     def move(self, goal_deg: float, current_ma: float) -> bool:
-        """Go to goal_deg with current_ma as the force limit (enables torque if it was off)."""
-        limit = self.write("goal_current", p.ma_to_units(abs(current_ma)))
+        """Go to goal_deg with current_ma as the force limit (enables torque if it was off).
+
+        The bridge has checked the command against the configured limits
+        (`limits.validate`); this checks again against what the servo itself can take, so
+        that no other caller puts a NaN or an out-of-range value on the wire."""
+        from firmware_bridge.gripper.limits import SERVO_MAX_CURRENT_MA, SERVO_MAX_DEG
+
+        if not (math.isfinite(goal_deg) and abs(goal_deg) <= SERVO_MAX_DEG
+                and math.isfinite(current_ma) and 0 <= current_ma <= SERVO_MAX_CURRENT_MA):
+            log.error("gripper move refused before the wire: goal %r deg, current %r mA is "
+                      "outside what the servo takes (|goal| <= %.0f deg, 0..%.0f mA)",
+                      goal_deg, current_ma, SERVO_MAX_DEG, SERVO_MAX_CURRENT_MA)
+            return False
+        limit = self.write("goal_current", p.ma_to_units(current_ma))
         block, _ = self.read_block(p.HEALTH_BLOCK_START, 1)
         if block is not None and not block[0] and not self.write("torque_enable", 1):
             return False

@@ -281,3 +281,19 @@ def test_a_goal_write_reads_back_as_moving_before_the_fingers_pick_up_speed(rig:
     rig.emu.speedup = 10.0
     rig.spin(2.0, until=rig.done(seq, S.CLOSED))
     assert rig.emu.read("moving_status") == p.MOVING_STATUS_IN_POSITION
+
+
+def test_the_driver_itself_puts_nothing_out_of_range_on_the_wire(rig: Rig, caplog) -> None:
+    # the bridge validates every command first; the driver checks again against what the
+    # servo takes, so that no other caller writes a NaN goal or a current beyond the limit
+    rig.spin(2.0, until=lambda m: m.state == S.OPEN)
+    before = rig.emu.packets_received
+    goal, current = rig.emu.read("goal_position"), rig.emu.read("goal_current")
+    for bad in ((math.nan, 100.0), (45.0, math.inf), (45.0, -50.0), (1e9, 100.0),
+                (45.0, 1e6)):
+        assert rig.bridge.driver.move(*bad) is False
+    assert rig.emu.packets_received == before        # not one packet
+    assert (rig.emu.read("goal_position"), rig.emu.read("goal_current")) == (goal, current)
+    assert "refused before the wire" in caplog.text
+    assert rig.bridge.driver.move(45.0, 100.0) is True
+    assert rig.emu.read("goal_current") == p.ma_to_units(100.0)
