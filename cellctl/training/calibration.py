@@ -216,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
               f"{r.get('physics_mae_g', float('nan')):>7.2f} {r['cnn_mae_g']:>7.2f} "
               f"{r['predict_mean_mae_g']:>7.2f} {r.get('inside_68', float('nan')):>5.2f} "
               f"{r.get('inside_95', float('nan')):>5.2f} {r.get('gate') or 0:>5.2f} "
-              f"{r['train_s']:>7.1f}")
+              + (f"{r['train_s']:>7.1f}" if np.isfinite(r["train_s"]) else f"{'-':>7}"))
         for name, b in r.get("by_mass", {}).items():
             print(f"{'':>5} {name:>6} {b['mass_g'][0]:5.1f}-{b['mass_g'][1]:5.1f} g: "
                   f"in68 {b['inside_68']:.2f}, in95 {b['inside_95']:.2f} ({b['n']})")
