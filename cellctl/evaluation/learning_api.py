@@ -24,6 +24,18 @@ def bundle_version(bundle_dir: Path) -> str:
     return str(meta.get("version", ""))
 
 
+def given_geometry(bundle) -> tuple[float, float] | None:
+    """The prior geometry's (footprint, hold) scales a bundle was *given* to train with (its
+    physics model holds the fitted ones, which the grasps may have moved off the given)."""
+    given = bundle.meta.get("metrics", {}).get("physics", {}).get("geometry_given")
+    if given is not None:
+        return float(given[0]), float(given[1])
+    physics = bundle.models.physics
+    if physics is None:
+        return None
+    return physics.geo.prior_scale_footprint, physics.geo.prior_scale_hold
+
+
 def _bundle_ok(bundle_dir: Path, size: int, net: dict | None = None,
                prior_scale: object = 1.0) -> bool:
     """A bundle there, loadable, trained on `size` samples with the networks asked for (a
@@ -43,8 +55,7 @@ def _bundle_ok(bundle_dir: Path, size: int, net: dict | None = None,
         return False
     physics = bundle.models.physics
     scale = prior_scale if isinstance(prior_scale, tuple | list) else (prior_scale,) * 2
-    if physics is None or (physics.geo.prior_scale_footprint, physics.geo.prior_scale_hold) \
-            != tuple(float(v) for v in scale):
+    if physics is None or given_geometry(bundle) != tuple(float(v) for v in scale):
         log.info("retraining: the bundle in %s has no prior + correction model of this "
                  "geometry", bundle_dir)
         return False

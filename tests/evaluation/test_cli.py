@@ -80,3 +80,12 @@ def test_a_bundle_without_the_prior_model_or_of_another_geometry_is_retrained(tm
     save_bundle(tmp_path / "new", ms, meta)
     assert _bundle_ok(tmp_path / "new", 50)
     assert not _bundle_ok(tmp_path / "new", 50, prior_scale=1.25)
+    # the grasps moved the fitted geometry off the datasheet it was given: still the bundle
+    # of the datasheet run, reused on resume (not retrained, which would redo its cells)
+    ms.physics = PhysicsModel(ms.cfg, GripperGeometry(prior_scale_footprint=1.12,
+                                                      prior_scale_hold=0.9),
+                              PriorParams(0.4, 1.0))
+    fitted = {**meta, "metrics": {"physics": {"geometry_given": [1.0, 1.0]}}}
+    save_bundle(tmp_path / "fitted", ms, fitted)
+    assert _bundle_ok(tmp_path / "fitted", 50)
+    assert not _bundle_ok(tmp_path / "fitted", 50, prior_scale=1.25)
