@@ -138,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
         print(format_table(records, food_key(spec), with_ci=not args.no_ci))
     if args.json is not None:
         meta["wall_s"] = wall
+        meta["command"] = command_line(args)
         write_records(args.json, records, meta)
         print(f"wrote {len(records)} records to {args.json}")
     if args.report is not None:

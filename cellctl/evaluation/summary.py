@@ -65,15 +65,29 @@ def below_random_line(means: dict[tuple[str, int, str, float], float], food: str
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("records", nargs="+", type=Path, help="JSON written by cellctl eval")
+    parser.add_argument("--report", type=Path, default=None,
+                        help="also write each JSON's plots and per-target tables here (as "
+                             "cellctl eval --report, from the records and their .meta.json)")
 
 
 def run(args: argparse.Namespace) -> int:
     records: list[dict] = []
     for path in args.records:
         try:
-            records += json.loads(path.read_text(encoding="utf-8"))
+            ours = json.loads(path.read_text(encoding="utf-8"))
+            meta_path = path.with_suffix(".meta.json")
+            meta = json.loads(meta_path.read_text(encoding="utf-8")) \
+                if meta_path.exists() else {}
         except (OSError, ValueError) as exc:
             print(f"cellctl eval-summary: cannot read {path}: {exc}")
             return 2
+        records += ours
+        if args.report is not None:
+            from cellctl.evaluation.records import read_records
+            from cellctl.evaluation.report import write_report
+
+            tables = write_report(read_records(path), meta, args.report,
+                                  str(meta.get("command", "")))
+            print(f"wrote plots and tables of {path.name} to {tables}")
     print("\n".join(summary_lines(records)))
     return 0

@@ -28,3 +28,25 @@ def test_it_names_every_learned_rule_that_fell_below_random():
     assert "Below random grasping on bean: baseline at 20 samples, 10 % (0.200 < 0.300)." in lines
     fine = summary_lines([_rec("random", 0, 0.3), _rec("p-success", 0, 0.9)])
     assert "Every learned rule at or above random grasping on bean." in fine
+
+
+def test_report_writes_plots_and_tables_from_the_records_alone(tmp_path):
+    # `eval-summary F.json --report D`: the plots and per-target tables of `cellctl eval
+    # --report`, from the written records and their meta, without running anything again
+    import argparse
+
+    from cellctl.evaluation import summary
+    from cellctl.evaluation.records import Attempt, CellResult, aggregate, write_records
+
+    cells = [CellResult("bean", 0, size, method, "mean", 1, 22.0,
+                        [Attempt(0.0, 0.0, m) for m in (21.0, 22.0, 25.0)])
+             for method, size in (("random", 0), ("baseline", 20), ("oracle", 0))]
+    path = tmp_path / "bean.json"
+    write_records(path, aggregate(cells, [20]), {"command": "cellctl eval --food bean"})
+    parser = argparse.ArgumentParser()
+    summary.configure(parser)
+    out = tmp_path / "report"
+    assert summary.run(parser.parse_args([str(path), "--report", str(out)])) == 0
+    tables = (out / "tables_bean.md").read_text()
+    assert "Reproduce: `cellctl eval --food bean`" in tables and "Baseline" in tables
+    assert (out / "bean_success_vs_size.png").stat().st_size > 1000
