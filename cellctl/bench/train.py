@@ -1,4 +1,5 @@
-"""`cellctl bench train`: wall time to train mass, EE, EE-OOF and RND on 1000 samples."""
+"""`cellctl bench train`: wall time to train every model (mass, EE, EE-OOF, RND, prior and
+correction) on 1000 samples (`--samples N`: on N)."""
 
 from __future__ import annotations
 
@@ -43,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
     m = result.metrics
     print(f"training benchmark: {len(mass)} samples from {source}, torch threads "
           f"{torch.get_num_threads()}, {os.cpu_count()} CPUs, load average {load[0]:.2f}")
-    print(f"  mass + {m['k_folds']} out-of-fold mass models + EE + EE-OOF + RND: "
+    print(f"  mass + {m['k_folds']} out-of-fold mass models + EE + EE-OOF + RND + prior and "
+          "correction: "
           f"{train_s:.1f} s wall, {cpu_s:.1f} s of CPU time (what the wall time would be on "
           f"an idle core when the machine is shared)")
     print(f"  epochs: {m['epochs']}")
