@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cellctl.training.pipeline import TrainConfig, later_figures, later_metrics, train_models
+from cellctl.training.pipeline import TrainConfig, later_figures, train_models
 
 COVERAGES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.68, 0.8, 0.9, 0.95, 0.99)
 
@@ -94,6 +94,20 @@ def by_mass_third(mean: np.ndarray, std: np.ndarray, mass: np.ndarray) -> dict:
     return out
 
 
+def later_row(n: int, s, mass: np.ndarray, train_mean: float | np.ndarray,
+              gate: float | None, train_s: float = float("nan")) -> dict:
+    """One size's figures from the scores `s` of the grasps after the first n: the errors and
+    interval coverage (`later_figures`), and with the prior model its reliability curve,
+    coverage per mass third and correction gate."""
+    mass = np.asarray(mass, np.float64)
+    row = {"size": n, "train_s": train_s, **later_figures(s, mass, train_mean)}
+    if s.pred_mean is not None:
+        row["reliability"] = reliability(s.pred_mean, s.pred_std, mass)
+        row["by_mass"] = by_mass_third(s.pred_mean, s.pred_std, mass)
+        row["gate"] = gate
+    return row
+
+
 def measure(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray, sizes: list[int],
             later: int, seed: int, prior_scale: float | tuple[float, float]) -> list[dict]:
     rows = []
@@ -106,14 +120,9 @@ def measure(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray, sizes: list[i
         res = train_models(rgb[:n], height[:n], mass[:n],
                            TrainConfig(seed=seed, prior_scale=prior_scale, progress=False))
         train_s = time.perf_counter() - t0
-        row = {"size": n, "train_s": train_s,
-               **later_metrics(res.models, rgb[held], height[held], mass[held])}
-        scores = res.models.patch_scores(rgb[held], height[held])
-        if scores.pred_mean is not None:
-            m = np.asarray(mass[held], np.float64)
-            row["reliability"] = reliability(scores.pred_mean, scores.pred_std, m)
-            row["by_mass"] = by_mass_third(scores.pred_mean, scores.pred_std, m)
-            row["gate"] = res.models.physics.gate if res.models.physics else None
+        physics = res.models.physics
+        row = later_row(n, res.models.patch_scores(rgb[held], height[held]), mass[held],
+                        res.models.mass_mean, physics.gate if physics else None, train_s)
         rows.append(row)
     return rows
 
@@ -146,13 +155,9 @@ def measure_bundles(stores: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
             masses.append(np.asarray(mass[held], np.float64))
             means.append(np.full(len(masses[-1]), models.mass_mean))
             gates.append(models.physics.gate if models.physics else np.nan)
-        s, m = concat_scores(scores), np.concatenate(masses)
-        row = {"size": n, "train_s": float("nan"), "pooled_over": len(stores),
-               **later_figures(s, m, np.concatenate(means))}
-        if s.pred_mean is not None:
-            row["reliability"] = reliability(s.pred_mean, s.pred_std, m)
-            row["by_mass"] = by_mass_third(s.pred_mean, s.pred_std, m)
-            row["gate"] = float(np.nanmean(gates))
+        gate = float(np.nanmean(gates))
+        row = {**later_row(n, concat_scores(scores), np.concatenate(masses),
+                           np.concatenate(means), gate), "pooled_over": len(stores)}
         rows.append(row)
     return rows
 
