@@ -71,10 +71,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from cellctl.evaluation.records import read_records
+
     records: list[dict] = []
     for path in args.records:
         try:
-            ours = json.loads(path.read_text(encoding="utf-8"))
+            ours = read_records(path)
             meta_path = path.with_suffix(".meta.json")
             meta = json.loads(meta_path.read_text(encoding="utf-8")) \
                 if meta_path.exists() else {}
@@ -83,11 +85,9 @@ def run(args: argparse.Namespace) -> int:
             return 2
         records += ours
         if args.report is not None:
-            from cellctl.evaluation.records import read_records
             from cellctl.evaluation.report import write_report
 
-            tables = write_report(read_records(path), meta, args.report,
-                                  str(meta.get("command", "")))
+            tables = write_report(ours, meta, args.report, str(meta.get("command", "")))
             print(f"wrote plots and tables of {path.name} to {tables}")
     print("\n".join(summary_lines(records)))
     return 0
