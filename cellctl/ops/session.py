@@ -29,7 +29,7 @@ class SessionError(RuntimeError):
 class CellSession:
     bus: Bus
     sender: str = "cellctl-session"
-    key: str = field(default_factory=lambda: operator_key())
+    key: str = field(default_factory=operator_key)
     state: cell_state_t | None = None
     grasps: list[grasp_result_t] = field(default_factory=list)
     on_grasp: Callable[[grasp_result_t], None] | None = None

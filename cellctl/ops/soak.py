@@ -40,6 +40,7 @@ from tqdm import tqdm
 from cellctl.bus import Bus, channels
 from cellctl.launcher import Cell, LaunchError
 from cellctl.msgs import cell_command_t, cell_state_t, grasp_result_t, sim_fault_t
+from cellctl.ops.send import make_command, operator_key
 
 log = logging.getLogger("soak")
 
@@ -158,6 +159,7 @@ class Soak:
         self.announced: set[int] = set()
         self.result = SoakResult()
         self._seq = time.time_ns() // 1000
+        self._key = operator_key()   # the variable controller.toml's security.key_env names
         self._pending: tuple[float, Fault] | None = None
         self._open_faults: list[Fault] = []
         self.bus.subscribe(channels.CELL_STATE, cell_state_t, self._on_state)
@@ -184,12 +186,9 @@ class Soak:
         self.failed_recoveries = 0
 
     def command(self, command: int, mode: str = "", cycles: int = 0) -> None:
-        from cellctl.ops.send import make_command, operator_key
-
         self._seq += 1
         self.bus.publish(channels.CELL_COMMAND,
-                         make_command(command, mode, cycles, SENDER, operator_key(),
-                                      seq=self._seq))
+                         make_command(command, mode, cycles, SENDER, self._key, seq=self._seq))
 
     def sim_fault(self, device: str, fault: str, duration_s: float) -> None:
         msg = sim_fault_t()
