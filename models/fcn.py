@@ -158,9 +158,39 @@ class Stem(nn.Module):
             y = y[torch.argsort(order)]
         return y
 
+    def first_blocks(self, u: torch.Tensor, codes: torch.Tensor | None = None) -> torch.Tensor:
+        """conv1 on patches in block layout (`to_blocks`): N x 225 x C*100 -> N x C1 x 15 x 15.
+
+        conv1's stride equals its kernel, so it sees every 10 x 10 block once and is a matrix
+        product of the blocks with the flattened kernel; on CPU its backward is several times
+        faster than the strided convolution's (the training hot path). Flips as in `first`.
+        """
+        w = self.conv1_weight()
+        n = len(u)
+        codes = codes if codes is not None else torch.zeros(n, dtype=torch.long)
+        if n > 1 and not bool(torch.all(codes[1:] >= codes[:-1])):
+            raise ValueError("first_blocks needs sorted flip codes (random_codes makes them)")
+        counts = torch.bincount(codes, minlength=4).tolist()
+        parts, start = [], 0
+        for code, count in enumerate(counts):
+            if count == 0:
+                continue
+            dims = [d for bit, d in ((1, 3), (2, 2)) if code & bit]
+            kernel = (w.flip(dims) if dims else w).reshape(len(w), -1)
+            y = torch.addmm(self.conv1.bias, u[start:start + count].reshape(-1, kernel.shape[1]),
+                            kernel.t())
+            y = y.view(count, BLOCKS, BLOCKS, -1).permute(0, 3, 1, 2)
+            parts.append(y.flip(dims) if dims else y)
+            start += count
+        return torch.cat(parts)
+
     def forward(self, x: torch.Tensor, dense: bool = False,
                 codes: torch.Tensor | None = None) -> torch.Tensor:
-        y = F.relu(self.first(x, codes))
+        return self.rest(self.first(x, codes), dense)
+
+    def rest(self, y: torch.Tensor, dense: bool = False) -> torch.Tensor:
+        """Everything after conv1 (its output before the ReLU)."""
+        y = F.relu(y)
         y = F.relu(self.conv2(y))
         if dense:
             # 2 x 2 max at stride 1 as three element-wise maxima: same values as max_pool2d,
@@ -293,8 +323,12 @@ class HeightRef:
         if self.mode == "centre":
             return h[:, :, CENTRE_PX:CENTRE_PX + 1, CENTRE_PX:CENTRE_PX + 1]
         r = TIP_RADIUS_PX
-        win = h[:, 0, CENTRE_PX - r:CENTRE_PX + r + 1, CENTRE_PX - r:CENTRE_PX + r + 1]
-        med = win.reshape(len(h), -1).median(dim=1).values
+        return self.window(h[:, 0, CENTRE_PX - r:CENTRE_PX + r + 1,
+                             CENTRE_PX - r:CENTRE_PX + r + 1])
+
+    def window(self, win: torch.Tensor) -> torch.Tensor:
+        """The tip reference from each patch's 5 x 5 px window at its grasp point."""
+        med = win.reshape(len(win), -1).median(dim=1).values
         return self._tip(med).view(-1, 1, 1, 1)
 
     def dense(self, height: torch.Tensor, rows: int, cols: int) -> torch.Tensor:
@@ -317,6 +351,29 @@ def patch_height_inputs(x: torch.Tensor, ref: HeightRef | None = None
     """Block means (N x 1 x 15 x 15) and reference height (N x 1 x 1 x 1) of patches."""
     h = x[:, 3:4]
     return block_means(h), (ref or HeightRef()).patch(h)
+
+
+def to_blocks(x: torch.Tensor) -> torch.Tensor:
+    """Patches N x C x 150 x 150 -> block layout N x 225 x C*100: row i*15 + j holds the
+    C x 10 x 10 pixels of block (i, j). `FCNet.forward_blocks` trains on it."""
+    n, c = x.shape[:2]
+    return (x.reshape(n, c, BLOCKS, LATTICE_PX, BLOCKS, LATTICE_PX)
+            .permute(0, 2, 4, 1, 3, 5).reshape(n, BLOCKS * BLOCKS, c * LATTICE_PX ** 2))
+
+
+def block_height_inputs(u: torch.Tensor, ref: HeightRef | None = None
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """`patch_height_inputs` of patches in block layout: the height is channel 3, and the
+    grasp point's 5 x 5 px window lies inside block (7, 7) (pixels 73-77 of block 70-79)."""
+    n = len(u)
+    h = u.view(n, BLOCKS, BLOCKS, -1, LATTICE_PX, LATTICE_PX)[:, :, :, 3]
+    means = h.mean(dim=(3, 4)).view(n, 1, BLOCKS, BLOCKS)
+    ref = ref or HeightRef()
+    mid, off = CENTRE_PX // LATTICE_PX, CENTRE_PX % LATTICE_PX
+    if ref.mode == "centre":
+        return means, h[:, mid, mid, off, off].view(-1, 1, 1, 1)
+    r = TIP_RADIUS_PX
+    return means, ref.window(h[:, mid, mid, off - r:off + r + 1, off - r:off + r + 1])
 
 
 def centre_heights(height: torch.Tensor, rows: int, cols: int,
@@ -360,6 +417,17 @@ class FCNet(nn.Module):
         if blocks is not None and codes is not None:
             blocks = flip_by_codes(blocks, codes)
         return self.head(self.stem(x, codes=codes), blocks, centre).flatten(1)
+
+    def forward_blocks(self, u: torch.Tensor, codes: torch.Tensor | None = None
+                       ) -> torch.Tensor:
+        """`forward` on patches in block layout (`to_blocks(x)`): the same outputs, with conv1
+        as a matrix product (`Stem.first_blocks`). codes must be sorted (`random_codes`)."""
+        blocks, centre = (block_height_inputs(u, self.ref) if self.head.relative
+                          else (None, None))
+        if blocks is not None and codes is not None:
+            blocks = flip_by_codes(blocks, codes)
+        return self.head(self.stem.rest(self.stem.first_blocks(u, codes)), blocks,
+                         centre).flatten(1)
 
     def dense(self, x: torch.Tensor) -> torch.Tensor:
         """Dense path: 1 x C x H x W (whitened absolute height) -> 1 x out_dim x H' x W'."""

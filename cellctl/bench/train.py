@@ -4,6 +4,7 @@ correction) on 1000 samples (`--samples N`: on N)."""
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import sys
@@ -36,6 +37,11 @@ def run(args: argparse.Namespace) -> int:
 
         rgb, height, mass = synthetic_patches(args.samples, seed=0)
         source = "synthetic patches"
+    # torch.optim imports torch._dynamo at the first optimiser of a process (seconds, once):
+    # imported here, outside the timed training, and printed on its own line
+    import_start = time.perf_counter()
+    importlib.import_module("torch._dynamo")
+    import_s = time.perf_counter() - import_start
     start, cpu_start = time.perf_counter(), time.process_time()
     result = train_models(rgb, height, mass, TrainConfig(progress=sys.stderr.isatty()))
     train_s = time.perf_counter() - start
@@ -44,10 +50,12 @@ def run(args: argparse.Namespace) -> int:
     m = result.metrics
     print(f"training benchmark: {len(mass)} samples from {source}, torch threads "
           f"{torch.get_num_threads()}, {os.cpu_count()} CPUs, load average {load[0]:.2f}")
-    print(f"  mass + {m['k_folds']} out-of-fold mass models + EE + EE-OOF + RND + prior and "
+    print(f"  mass + {m['k_folds']} out-of-fold mass heads + EE + EE-OOF + RND + prior and "
           "correction: "
           f"{train_s:.1f} s wall, {cpu_s:.1f} s of CPU time (what the wall time would be on "
           f"an idle core when the machine is shared)")
+    print(f"  not counted: torch's one-off import of torch._dynamo at a process's first "
+          f"optimiser, {import_s:.1f} s")
     print(f"  epochs: {m['epochs']}")
     print(f"  mass validation RMSE {m['mass_val_rmse_g']:.2f} g "
           f"(predicting the mean: {m['predict_mean_val_rmse_g']:.2f} g)")

@@ -53,6 +53,12 @@ def _bundle_ok(bundle_dir: Path, size: int, net: dict | None = None,
     if net is not None and bundle.models.cfg.to_dict() != NetConfig.from_dict(net).to_dict():
         log.info("retraining: the bundle in %s has other networks", bundle_dir)
         return False
+    from cellctl.training.pipeline import TRAINER
+
+    if bundle.meta.get("trainer", 1) != TRAINER:
+        log.info("retraining: the bundle in %s was trained by trainer %s, not %s", bundle_dir,
+                 bundle.meta.get("trainer", 1), TRAINER)
+        return False
     physics = bundle.models.physics
     scale = prior_scale if isinstance(prior_scale, tuple | list) else (prior_scale,) * 2
     if physics is None or given_geometry(bundle) != tuple(float(v) for v in scale):

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from cellctl.training.fit import Curve
-from cellctl.training.pipeline import TrainResult
+from cellctl.training.pipeline import TRAINER, TrainResult
 from models.bundle import save_bundle
 
 log = logging.getLogger("training")
@@ -57,6 +57,7 @@ def write_bundle(out: str | Path, result: TrainResult, food: str, mass: np.ndarr
     meta = {
         "version": version,
         "food": food,
+        "trainer": TRAINER,
         "created_utc": now.isoformat(timespec="seconds"),
         "dataset_hash": dataset_hash,
         "source": source,

@@ -1,13 +1,20 @@
 """Train the whole model set of one food from patches and measured masses.
 
 Order: split -> input normalisation -> mass estimator (early stopping on validation) ->
-k-fold out-of-fold mass models (for `ee-oof` targets) -> the two EE heads on the mass
-model's frozen stem -> the RND predictor against its frozen random target.
+k out-of-fold mass heads on its frozen stem (for `ee-oof` targets) -> the two EE heads on
+the same stem -> the RND predictor against its frozen random target -> the prior +
+correction model.
 
 `ee` is the paper's EE: trained on the mass model's residuals on its own training set.
 `ee-oof` is trained on out-of-fold residuals: each training sample's error comes from a
-mass model that never saw it, which is what the error on a new grasp looks like; the probe
-showed in-sample residuals of a small-data model collapse to the noise it memorised.
+mass head that never saw it (k heads on the mass model's frozen stem, each blind to one
+fold), which is closer to the error on a new grasp; the probe showed in-sample residuals of
+a small-data model collapse to the noise it memorised. The stem itself saw every training
+sample, so these residuals still flatter the model a little; k whole networks, one per fold,
+were 60 % of the training time for that difference.
+
+The networks train on the patches in block layout (`models.fcn.to_blocks`), where conv1 is a
+matrix product; the outputs are those of the patch path.
 """
 
 from __future__ import annotations
@@ -25,15 +32,21 @@ from models.estimator import RND_CLIP, ModelSet
 from models.fcn import (
     ErrorHead,
     FCNet,
+    Head,
     NetConfig,
+    block_height_inputs,
     flip_by_codes,
-    patch_height_inputs,
     random_codes,
+    to_blocks,
 )
 
 log = logging.getLogger("training")
 
 MIN_SAMPLES = 10
+# what trained a bundle, in bundle.json's "trainer": 2 = out-of-fold mass heads on the
+# frozen stem (1 and older bundles: k whole out-of-fold networks). The evaluation retrains
+# a resumed bundle of another trainer, so that one table never mixes two.
+TRAINER = 2
 
 
 def site_net_config(**overrides: object) -> NetConfig:
@@ -58,8 +71,9 @@ class TrainConfig:
         default_factory=lambda: FitOptions(max_steps=1200, patience_steps=300))
     head_fit: FitOptions = field(
         default_factory=lambda: FitOptions(lr=3e-3, batch_size=64, max_steps=800))
+    # the out-of-fold mass heads (on the frozen stem, like the EE heads)
     oof_fit: FitOptions = field(
-        default_factory=lambda: FitOptions(max_steps=300, patience_steps=150))
+        default_factory=lambda: FitOptions(lr=3e-3, batch_size=64, max_steps=800))
     rnd_fit: FitOptions = field(default_factory=lambda: FitOptions(max_steps=400, patience=15))
     # the prior + correction model (rule p-success): its correction and noise heads
     physics: bool = True
@@ -93,46 +107,60 @@ def split(n: int, val_fraction: float, rng: np.random.Generator) -> tuple[np.nda
     return np.sort(order[n_val:]), np.sort(order[:n_val])
 
 
-def _train_mass(net: FCNet, x: torch.Tensor, y: torch.Tensor, tr: np.ndarray, va: np.ndarray,
+def _train_mass(net: FCNet, u: torch.Tensor, y: torch.Tensor, tr: np.ndarray, va: np.ndarray,
                 opts: FitOptions, rng: np.random.Generator, name: str,
                 progress: bool) -> Curve:
-    xt, yt, xv, yv = x[tr], y[tr], x[va], y[va]
+    """u: the patches in block layout (`to_blocks`)."""
+    ut, yt, uv, yv = u[tr], y[tr], u[va], y[va]
 
     def train_loss(idx: np.ndarray) -> torch.Tensor:
-        return torch.mean((net(xt[idx], random_codes(len(idx), rng))[:, 0] - yt[idx]) ** 2)
+        return torch.mean((net.forward_blocks(ut[idx], random_codes(len(idx), rng))[:, 0]
+                           - yt[idx]) ** 2)
 
     def val_loss() -> float:
-        return float(torch.mean((batched(lambda b: net(b)[:, 0], xv) - yv) ** 2))
+        return float(torch.mean((batched(lambda b: net.forward_blocks(b)[:, 0], uv) - yv) ** 2))
 
     return fit(net, train_loss, val_loss, len(tr), opts, rng, name, progress)
 
 
-def _flipped_features(models: ModelSet, x: torch.Tensor) -> tuple:
-    """Frozen mass-stem features and block means of every patch under the 4 flip codes, and
-    the grasp-point heights (a flip does not change them)."""
+def _flipped_features(models: ModelSet, u: torch.Tensor) -> tuple:
+    """Frozen mass-stem features and block means of every patch (block layout) under the 4
+    flip codes, and the grasp-point heights (a flip does not change them)."""
     feats, blocks = [], []
-    base, centre = (patch_height_inputs(x, models.ref) if models.dense_capable
+    base, centre = (block_height_inputs(u, models.ref) if models.dense_capable
                     else (None, None))
+    stem = models.mass.stem
     for code in range(4):
-        def stem(b: torch.Tensor, code: int = code) -> torch.Tensor:
-            return models.mass.stem(b, codes=torch.full((len(b),), code, dtype=torch.long))
-        feats.append(batched(stem, x))
+        def features(b: torch.Tensor, code: int = code) -> torch.Tensor:
+            return stem.rest(stem.first_blocks(
+                b, torch.full((len(b),), code, dtype=torch.long)))
+        feats.append(batched(features, u))
         if base is not None:
-            blocks.append(flip_by_codes(base, torch.full((len(x),), code, dtype=torch.long)))
+            blocks.append(flip_by_codes(base, torch.full((len(u),), code, dtype=torch.long)))
     return torch.stack(feats), (torch.stack(blocks) if base is not None else None), centre
 
 
-def _train_error_head(head: ErrorHead, feats: torch.Tensor, blocks: torch.Tensor | None,
-                      centre: torch.Tensor | None, target: torch.Tensor, tr: np.ndarray,
-                      va: np.ndarray, opts: FitOptions, rng: np.random.Generator, name: str,
-                      progress: bool) -> Curve:
-    """feats: 4 flips x N x C x 4 x 4 (frozen mass stem); target: N normalised |residuals|."""
-    def run(flip: np.ndarray, idx: np.ndarray) -> torch.Tensor:
-        flip_t, idx_t = torch.from_numpy(flip), torch.from_numpy(idx)
-        f = feats[flip_t, idx_t]
-        b = blocks[flip_t, idx_t] if blocks is not None else None
-        c = centre[idx_t] if centre is not None else None
+def _head_output(head: ErrorHead | Head, feats: torch.Tensor, blocks: torch.Tensor | None,
+                 centre: torch.Tensor | None, flip: np.ndarray, idx: np.ndarray
+                 ) -> torch.Tensor:
+    """A head on the frozen stem features of patches idx, each under its flip code."""
+    flip_t, idx_t = torch.from_numpy(flip), torch.from_numpy(idx)
+    f = feats[flip_t, idx_t]
+    b = blocks[flip_t, idx_t] if blocks is not None else None
+    c = centre[idx_t] if centre is not None else None
+    if isinstance(head, ErrorHead):
         return head.forward_features(f, b, c)[:, 0]
+    return head(f, b, c).flatten(1)[:, 0]
+
+
+def _train_error_head(head: ErrorHead | Head, feats: torch.Tensor,
+                      blocks: torch.Tensor | None, centre: torch.Tensor | None,
+                      target: torch.Tensor, tr: np.ndarray, va: np.ndarray, opts: FitOptions,
+                      rng: np.random.Generator, name: str, progress: bool) -> Curve:
+    """feats: 4 flips x N x C x 4 x 4 (frozen mass stem); target: N normalised |residuals|
+    (an ErrorHead) or masses (a Head: the out-of-fold mass heads)."""
+    def run(flip: np.ndarray, idx: np.ndarray) -> torch.Tensor:
+        return _head_output(head, feats, blocks, centre, flip, idx)
 
     def train_loss(idx: np.ndarray) -> torch.Tensor:
         rows = tr[idx]
@@ -144,28 +172,30 @@ def _train_error_head(head: ErrorHead, feats: torch.Tensor, blocks: torch.Tensor
     return fit(head, train_loss, val_loss, len(tr), opts, rng, name, progress)
 
 
-def _rnd_inputs(x: torch.Tensor) -> torch.Tensor:
-    """RND paper: whitened observations clipped to +-5 (the colour channels; see inputs.py)."""
-    xr = x.clone()
-    xr[:, :3].clamp_(-RND_CLIP, RND_CLIP)
-    return xr
+def _rnd_inputs(u: torch.Tensor) -> torch.Tensor:
+    """RND paper: whitened observations clipped to +-5 (the colour channels; see inputs.py).
+    u: block layout, whose first 3 x 100 columns of each block are the colour channels."""
+    ur = u.clone()
+    ur[:, :, :3 * 100].clamp_(-RND_CLIP, RND_CLIP)
+    return ur
 
 
-def _train_rnd(models: ModelSet, x: torch.Tensor, tr: np.ndarray, va: np.ndarray,
+def _train_rnd(models: ModelSet, u: torch.Tensor, tr: np.ndarray, va: np.ndarray,
                opts: FitOptions, rng: np.random.Generator, progress: bool) -> Curve:
+    """u: the RND inputs in block layout."""
     pred, target = models.rnd_predictor, models.rnd_target
-    xt, xv = x[tr], x[va]
+    ut, uv = u[tr], u[va]
     with torch.no_grad():
-        tv = batched(target, xv)
+        tv = batched(target.forward_blocks, uv)
 
     def train_loss(idx: np.ndarray) -> torch.Tensor:
-        xb, codes = xt[idx], random_codes(len(idx), rng)
+        ub, codes = ut[idx], random_codes(len(idx), rng)
         with torch.no_grad():
-            tb = target(xb, codes)
-        return torch.mean((pred(xb, codes) - tb) ** 2)
+            tb = target.forward_blocks(ub, codes)
+        return torch.mean((pred.forward_blocks(ub, codes) - tb) ** 2)
 
     def val_loss() -> float:
-        return float(torch.mean((batched(pred, xv) - tv) ** 2))
+        return float(torch.mean((batched(pred.forward_blocks, uv) - tv) ** 2))
 
     return fit(pred, train_loss, val_loss, len(tr), opts, rng, "rnd", progress)
 
@@ -218,36 +248,38 @@ def train_models(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray,
     rnd_norm = replace(norm, clip=RND_CLIP)
     mean, std = float(mass[tr].mean()), float(max(mass[tr].std(), 0.5))
     models = ModelSet(cfg.net, norm, rnd_norm, mean, std, seed=cfg.seed)
-    x = patch_tensor(rgb, height, norm)
+    u = to_blocks(patch_tensor(rgb, height, norm))
     y = torch.from_numpy(((mass - mean) / std).astype(np.float32))
     log.info("training on %d samples (%d train, %d validation), mass %.1f +- %.1f g",
              len(mass), len(tr), len(va), mean, std)
 
-    curves = [_train_mass(models.mass, x, y, tr, va, cfg.fit, rng, "mass", cfg.progress)]
+    curves = [_train_mass(models.mass, u, y, tr, va, cfg.fit, rng, "mass", cfg.progress)]
     with torch.no_grad():
-        pred = batched(lambda b: models.mass(b)[:, 0], x)
+        pred = batched(lambda b: models.mass.forward_blocks(b)[:, 0], u)
+        feats, blocks, centre = _flipped_features(models, u)
     resid_in = (pred - y).abs()
 
-    # out-of-fold residuals: k mass models, each blind to one fold of the training set
+    # out-of-fold residuals: k mass heads on the frozen stem, each blind to one fold
     resid_oof = resid_in.clone()
     k = max(2, min(cfg.k_folds, len(tr) // 4))
     folds = np.array_split(rng.permutation(tr), k)
     for f, fold in enumerate(folds):
         torch.manual_seed(cfg.seed * 1000 + f + 1)
-        fold_net = FCNet(cfg.net).set_height_norm(norm.height_mean, norm.height_std)
+        fold_head = Head(cfg.net)
         rest = np.setdiff1d(tr, fold)
-        curves.append(_train_mass(fold_net, x, y, rest, va, cfg.oof_fit, rng,
-                                  f"mass fold {f + 1}/{k}", cfg.progress))
+        curves.append(_train_error_head(fold_head, feats, blocks, centre, y, rest, va,
+                                        cfg.oof_fit, rng, f"mass fold {f + 1}/{k}",
+                                        cfg.progress))
         with torch.no_grad():
-            resid_oof[fold] = (fold_net(x[fold])[:, 0] - y[fold]).abs()
-
-    with torch.no_grad():
-        feats, blocks, centre = _flipped_features(models, x)
+            out = _head_output(fold_head.eval(), feats, blocks, centre,
+                               np.zeros(len(fold), np.int64), fold)
+        resid_oof[fold] = (out - y[fold]).abs()
     curves.append(_train_error_head(models.ee, feats, blocks, centre, resid_in, tr, va,
                                     cfg.head_fit, rng, "ee", cfg.progress))
     curves.append(_train_error_head(models.ee_oof, feats, blocks, centre, resid_oof, tr, va,
                                     cfg.head_fit, rng, "ee-oof", cfg.progress))
-    curves.append(_train_rnd(models, _rnd_inputs(x), tr, va, cfg.rnd_fit, rng, cfg.progress))
+    curves.append(_train_rnd(models, _rnd_inputs(u), tr, va, cfg.rnd_fit, rng, cfg.progress))
+    del u
     physics_metrics: dict = {}
     if cfg.physics:
         geo = geometry_from_config(cfg.prior_scale, cfg.net)

@@ -57,11 +57,20 @@ class InputNorm:
             height_mode: str = "relative") -> InputNorm:
         if height_mode not in HEIGHT_MODES:
             raise ValueError(f"height_mode must be one of {HEIGHT_MODES}, got {height_mode!r}")
-        pix = rgb.reshape(-1, 3).astype(np.float64) / 255.0
-        rel = relative_height(height).astype(np.float64)
-        return cls(rgb_mean=[float(m) for m in pix.mean(0)],
-                   rgb_std=[float(max(s, 1e-3)) for s in pix.std(0)],
-                   height_mean=float(np.mean(height)), height_std=float(max(rel.std(), 1.0)),
+        # mean and std of the colours from each channel's histogram of uint8 values: the
+        # same figures as over the pixels, without a float64 copy of every patch
+        values = np.arange(256, dtype=np.float64) / 255.0
+        means, stds = [], []
+        for c in range(3):
+            counts = np.bincount(np.ascontiguousarray(rgb[..., c]).ravel(), minlength=256)
+            total = max(int(counts.sum()), 1)
+            mean = float(counts @ values) / total
+            means.append(mean)
+            stds.append(float(np.sqrt(counts @ (values - mean) ** 2 / total)))
+        rel_std = float(np.std(relative_height(height), dtype=np.float64))
+        return cls(rgb_mean=means, rgb_std=[max(s, 1e-3) for s in stds],
+                   height_mean=float(np.mean(height, dtype=np.float64)),
+                   height_std=max(rel_std, 1.0),
                    clip=clip, height_mode=height_mode)
 
     def rgb_lut(self) -> np.ndarray:

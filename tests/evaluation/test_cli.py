@@ -64,6 +64,7 @@ def test_a_bundle_without_the_prior_model_or_of_another_geometry_is_retrained(tm
     from dataclasses import replace
 
     from cellctl.evaluation.learning_api import _bundle_ok
+    from cellctl.training.pipeline import TRAINER
     from cellctl.vision.inputs import InputNorm
     from models.bundle import save_bundle
     from models.estimator import ModelSet
@@ -73,7 +74,7 @@ def test_a_bundle_without_the_prior_model_or_of_another_geometry_is_retrained(tm
 
     norm = InputNorm(height_std=8.0)
     ms = ModelSet(NetConfig(), norm, replace(norm, clip=5.0), 22.0, 5.0).eval()
-    meta = {"food": "coffee", "version": "v", "sizes": {"samples": 50}}
+    meta = {"food": "coffee", "version": "v", "sizes": {"samples": 50}, "trainer": TRAINER}
     save_bundle(tmp_path / "old", ms, meta)
     assert not _bundle_ok(tmp_path / "old", 50)
     ms.physics = PhysicsModel(ms.cfg, GripperGeometry(), PriorParams(0.4, 1.0))
@@ -89,3 +90,7 @@ def test_a_bundle_without_the_prior_model_or_of_another_geometry_is_retrained(tm
     save_bundle(tmp_path / "fitted", ms, fitted)
     assert _bundle_ok(tmp_path / "fitted", 50)
     assert not _bundle_ok(tmp_path / "fitted", 50, prior_scale=1.25)
+    # trained by an older trainer (bundle.json without "trainer"): retrained, so that a
+    # resumed table never mixes two trainers' bundles
+    save_bundle(tmp_path / "older", ms, {k: v for k, v in fitted.items() if k != "trainer"})
+    assert not _bundle_ok(tmp_path / "older", 50)

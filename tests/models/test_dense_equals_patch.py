@@ -12,7 +12,7 @@ from cellctl.planner.candidates import paper_grid, strided
 from cellctl.training.synthetic import synthetic_frame
 from cellctl.vision.inputs import InputNorm, fill_remaining_holes
 from models.estimator import ModelSet
-from models.fcn import FCNet, NetConfig, random_codes
+from models.fcn import FCNet, NetConfig, random_codes, to_blocks
 
 torch.set_num_threads(1)
 
@@ -129,6 +129,30 @@ def test_flip_codes_equal_flipping_the_input():
         ref = torch.stack([net(flipped_i[None])[0] for flipped_i in
                            [_flip(x[i], int(shuffled[i])) for i in range(16)]])
         torch.testing.assert_close(net(x, shuffled), ref, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("height_ref", ["tip", "centre"])
+def test_the_block_layout_the_trainer_uses_equals_the_patch_path(height_ref):
+    """Training runs FCNet on to_blocks(x) with conv1 as a matrix product; the outputs and
+    the weight gradients are those of the patch path, flip codes included."""
+    torch.manual_seed(0)
+    net = FCNet(NetConfig(out_dim=2, height_ref=height_ref)).set_height_norm(50.0, 9.0)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    x = torch.randn(12, 4, 150, 150)
+    codes = random_codes(12, np.random.default_rng(2))
+    assert len(set(codes.tolist())) > 1
+    grads = []
+    for out in (net(x, codes), net.forward_blocks(to_blocks(x), codes)):
+        net.zero_grad()
+        (out ** 2).sum().backward()
+        grads.append([p.grad.clone() for p in net.parameters()])
+        grads[-1].insert(0, out.detach())
+    for a, b in zip(*grads, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
+    with pytest.raises(ValueError, match="sorted"):
+        net.forward_blocks(to_blocks(x), codes.flip(0))
 
 
 def _flip(x: torch.Tensor, code: int) -> torch.Tensor:
