@@ -119,6 +119,11 @@ class TraysSection(Section):
     min_markers: Annotated[Whole, Field(ge=1, le=4)] = 3
     switch_below_g: NonNegative = 200.0
     switch_below_fraction: Annotated[Number, Field(ge=0, le=0.5)] = 0.3
+    # serve: when the plan for the pick tray has no candidate within window_g of the target,
+    # also ask for the other tray (if it holds enough food) and switch direction if that
+    # plan has one: a tray thinned out at its deep spots cannot give a heavy target long
+    # before its grams fall below the threshold
+    switch_out_of_reach: bool = True
 
 
 class WeighSection(Section):
@@ -211,6 +216,7 @@ class ControllerConfig:
     min_markers: int
     switch_below_g: float
     switch_below_fraction: float
+    switch_out_of_reach: bool
     # [weigh]
     stable_readings: int
     settle_min_s: float

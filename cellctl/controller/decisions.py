@@ -61,6 +61,15 @@ def select_pick_tray(masses: dict[str, float], current: str | None,
                                  f"tray {nxt} ({masses[nxt]:.0f} g)")
 
 
+def can_switch_to(masses: dict[str, float], current: str, threshold_g: float,
+                  threshold_fraction: float = 0.0) -> bool:
+    """Whether the other tray holds enough food to be picked from (select_pick_tray's
+    threshold), so that a plan there may take over from the pick tray's."""
+    threshold_g = max(float(threshold_g),
+                      float(threshold_fraction) * (float(masses["a"]) + float(masses["b"])))
+    return float(masses[other_tray(current)]) >= threshold_g
+
+
 def random_grasp_point(rng: np.random.Generator, region: TrayRegion,
                        margin_mm: float) -> tuple[float, float]:
     """A uniform random point of the tray's inner rectangle, margin_mm away from the walls."""

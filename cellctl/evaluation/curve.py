@@ -219,9 +219,10 @@ def run(args: argparse.Namespace) -> int:
             indent=1))
         print(f"wrote {len(records)} records to {args.json}")
     if args.png is not None:
+        last = cfg.first_seed + cfg.seeds - 1
+        seeds = f"seed {last}" if cfg.seeds == 1 else f"seeds {cfg.first_seed}-{last}"
         title = (f"{', '.join(harness_key(f) for f in cfg.foods)}: {cfg.rule} after random / "
-                 f"explore collection (seeds {cfg.first_seed}-{cfg.first_seed + cfg.seeds - 1},"
-                 f" {cfg.attempts} attempts)")
+                 f"explore collection ({seeds}, {cfg.attempts} attempts per target)")
         print(f"plot: {plot_curve(records, args.png, title)}")
     print(f"wall time {time.perf_counter() - t0:.0f} s")
     return 0

@@ -39,6 +39,10 @@ from cellctl.evaluation.reference import reference_index
 log = logging.getLogger("eval")
 
 HARNESS_VERSION = 2
+# what the served orders' cells depend on beyond their configuration, in each cell's
+# fingerprint (a cached cell of another is served again): 2 = the controller switches
+# direction when the pick tray's plan is out of reach (controller.toml switch_out_of_reach)
+SERVE_VERSION = 2
 PAPER_METHODS = ("random", "baseline", "ee", "ee-oof", "rnd", "oracle", "oracle-u")
 ALL_METHODS = PAPER_METHODS     # the default of --methods: the paper's seven
 
@@ -285,7 +289,8 @@ class CellTask:
 
 
 def _cell_fingerprint(cfg: EvalConfig, task: CellTask, food: str) -> str:
-    return fingerprint({"v": HARNESS_VERSION, "food": food, "seed": task.seed,
+    return fingerprint({"v": HARNESS_VERSION, "serve": SERVE_VERSION, "food": food,
+                        "seed": task.seed,
                         "method": task.method, "size": task.size,
                         "target": asdict(task.target), "attempts": cfg.attempts_for(task.method),
                         "collect_n": cfg.collect_n, "switch": cfg.switch_below_g,

@@ -1,6 +1,7 @@
 """A scripted planner double: answers each plan request with a uniform point inside the pick
-tray's corners (or, as the script says, late, never, with an error, garbage or a point
-outside the tray). For the controller's fault tests; the evaluation runs the real planner."""
+tray's corners (or, as the script says, late, never, with an error, garbage, a point
+outside the tray, or for tray a no candidate within the window of the target). For the
+controller's fault tests; the evaluation runs the real planner."""
 
 from __future__ import annotations
 
@@ -72,6 +73,10 @@ class MockPlanner(SimDevice):
         resp.uncertainty_kind = "none"
         resp.n_candidates = 900
         resp.n_in_window = 12
+        if fault == "out_of_reach" and req.pick_tray == 0:
+            resp.predicted_g = 0.7 * req.target_g     # the closest candidate, well short
+            resp.n_in_window = 0
+            resp.outside_window = True
         resp.model_version = "mock"
         resp.latency_ms = self.latency_s * 1000.0
         return resp

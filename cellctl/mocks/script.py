@@ -49,7 +49,8 @@ FAULTS: dict[str, tuple[str, ...]] = {
     "gripper": ("overload", "ignore", "silent", "no_link", "spill"),
     "gantry": ("drive_fault", "ignore", "silent", "no_link"),
     "camera": ("nan_holes", "nan_storm", "silent", "garbage", "no_markers"),
-    "planner": ("silent", "error", "garbage", "outside"),
+    # out_of_reach: the plan for tray a has no candidate within the window of the target
+    "planner": ("silent", "error", "garbage", "outside", "out_of_reach"),
 }
 DEFAULT_OP = {"scale_a": "reading", "scale_b": "reading", "gripper": "close", "gantry": "move",
               "camera": "trigger", "planner": "request"}
