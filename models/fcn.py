@@ -38,6 +38,7 @@ conv3 / head at dilation 2.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -143,17 +144,8 @@ class Stem(nn.Module):
         order = torch.argsort(codes, stable=True)
         is_sorted = bool(torch.all(codes[1:] >= codes[:-1])) if len(codes) > 1 else True
         xs, cs = (x, codes) if is_sorted else (x[order], codes[order])
-        counts = torch.bincount(cs, minlength=4).tolist()
-        parts, start = [], 0
-        for code, count in enumerate(counts):
-            if count == 0:
-                continue
-            dims = [d for bit, d in ((1, 3), (2, 2)) if code & bit]
-            kernel = w.flip(dims) if dims else w
-            y = F.conv2d(xs[start:start + count], kernel, self.conv1.bias, stride=LATTICE_PX)
-            parts.append(y.flip(dims) if dims else y)
-            start += count
-        y = torch.cat(parts)
+        y = _by_flip_group(w, cs, lambda rows, kernel: F.conv2d(
+            xs[rows], kernel, self.conv1.bias, stride=LATTICE_PX))
         if not is_sorted:
             y = y[torch.argsort(order)]
         return y
@@ -170,19 +162,13 @@ class Stem(nn.Module):
         codes = codes if codes is not None else torch.zeros(n, dtype=torch.long)
         if n > 1 and not bool(torch.all(codes[1:] >= codes[:-1])):
             raise ValueError("first_blocks needs sorted flip codes (random_codes makes them)")
-        counts = torch.bincount(codes, minlength=4).tolist()
-        parts, start = [], 0
-        for code, count in enumerate(counts):
-            if count == 0:
-                continue
-            dims = [d for bit, d in ((1, 3), (2, 2)) if code & bit]
-            kernel = (w.flip(dims) if dims else w).reshape(len(w), -1)
-            y = torch.addmm(self.conv1.bias, u[start:start + count].reshape(-1, kernel.shape[1]),
-                            kernel.t())
-            y = y.view(count, BLOCKS, BLOCKS, -1).permute(0, 3, 1, 2)
-            parts.append(y.flip(dims) if dims else y)
-            start += count
-        return torch.cat(parts)
+
+        def product(rows: slice, kernel: torch.Tensor) -> torch.Tensor:
+            flat = kernel.reshape(len(kernel), -1)
+            y = torch.addmm(self.conv1.bias, u[rows].reshape(-1, flat.shape[1]), flat.t())
+            return y.view(-1, BLOCKS, BLOCKS, len(kernel)).permute(0, 3, 1, 2)
+
+        return _by_flip_group(w, codes, product)
 
     def forward(self, x: torch.Tensor, dense: bool = False,
                 codes: torch.Tensor | None = None) -> torch.Tensor:
@@ -200,6 +186,21 @@ class Stem(nn.Module):
             return F.relu(F.conv2d(y, self.conv3.weight, self.conv3.bias, dilation=2))
         y = F.max_pool2d(y, 2, stride=2)
         return F.relu(self.conv3(y))
+
+
+def _by_flip_group(w: torch.Tensor, codes: torch.Tensor,
+                   conv: Callable[[slice, torch.Tensor], torch.Tensor]) -> torch.Tensor:
+    """conv1 per flip group of a batch with sorted codes: each group's rows convolved with
+    the kernel flipped as its code says, then the 15 x 15 output flipped back."""
+    parts, start = [], 0
+    for code, count in enumerate(torch.bincount(codes, minlength=4).tolist()):
+        if count == 0:
+            continue
+        dims = [d for bit, d in ((1, 3), (2, 2)) if code & bit]
+        y = conv(slice(start, start + count), w.flip(dims) if dims else w)
+        parts.append(y.flip(dims) if dims else y)
+        start += count
+    return torch.cat(parts)
 
 
 class Head(nn.Module):

@@ -84,15 +84,19 @@ def test_direction_switches_when_the_pick_tray_runs_low(make_rig):
     assert 1200.0 - (picked_from_a - rig.results[first_b - 1].pick_delta_g) >= 1150.0
 
 
+def _serve(rig, count: int) -> None:
+    rig.order(target_g=22.0, count=count, rule="baseline", order_id="heavy")
+    rig.run_for(0.1)
+    rig.start("serve")
+    assert rig.run_until(lambda: rig.state == "IDLE" and len(rig.results) == count, 60)
+
+
 def test_serve_switches_direction_when_the_pick_tray_cannot_give_the_target(make_rig):
     # the plan for tray a has no candidate within the window; tray b holds enough food: the
     # controller asks for tray b too, grasps there, and keeps picking from b
     rig = make_rig([Rule("planner", "out_of_reach", nth=1, times=0)], tray_a_g=2400.0,
                    tray_b_g=2200.0)
-    rig.order(target_g=22.0, count=2, rule="baseline", order_id="heavy")
-    rig.run_for(0.1)
-    rig.start("serve")
-    assert rig.run_until(lambda: rig.state == "IDLE" and len(rig.results) == 2, 60)
+    _serve(rig, 2)
     assert [r.pick_tray for r in rig.results] == [1, 1]
     assert [q.pick_tray for q in rig.mocks.planner.requests] == [0, 1, 1]
     planned = [r for r in rig.reasons("PICK") if "switching direction" in r]
@@ -104,10 +108,7 @@ def test_serve_keeps_the_pick_tray_when_the_other_holds_too_little(make_rig):
     config = with_config(load_controller(), switch_below_g=1150.0)
     rig = make_rig([Rule("planner", "out_of_reach", nth=1, times=0)], config=config,
                    tray_a_g=1300.0, tray_b_g=1000.0)
-    rig.order(target_g=22.0, count=1, rule="baseline", order_id="heavy")
-    rig.run_for(0.1)
-    rig.start("serve")
-    assert rig.run_until(lambda: rig.state == "IDLE" and len(rig.results) == 1, 60)
+    _serve(rig, 1)
     assert [q.pick_tray for q in rig.mocks.planner.requests] == [0]
     assert rig.results[0].pick_tray == 0
 
@@ -116,10 +117,7 @@ def test_serve_direction_switch_can_be_turned_off(make_rig):
     config = with_config(load_controller(), switch_out_of_reach=False)
     rig = make_rig([Rule("planner", "out_of_reach", nth=1, times=0)], config=config,
                    tray_a_g=2400.0, tray_b_g=2200.0)
-    rig.order(target_g=22.0, count=1, rule="baseline", order_id="heavy")
-    rig.run_for(0.1)
-    rig.start("serve")
-    assert rig.run_until(lambda: rig.state == "IDLE" and len(rig.results) == 1, 60)
+    _serve(rig, 1)
     assert [q.pick_tray for q in rig.mocks.planner.requests] == [0]
 
 
