@@ -43,6 +43,9 @@ HARNESS_VERSION = 2
 # fingerprint (a cached cell of another is served again): 2 = the controller switches
 # direction when the pick tray's plan is out of reach (controller.toml switch_out_of_reach)
 SERVE_VERSION = 2
+# ... and per rule, where its plans changed without its bundle: p-success 2 = with the
+# planner's scale feedback (cellctl/planner/feedback.py)
+RULE_VERSIONS = {"p-success": 2}
 PAPER_METHODS = ("random", "baseline", "ee", "ee-oof", "rnd", "oracle", "oracle-u")
 ALL_METHODS = PAPER_METHODS     # the default of --methods: the paper's seven
 
@@ -295,7 +298,9 @@ def _cell_fingerprint(cfg: EvalConfig, task: CellTask, food: str) -> str:
                         "target": asdict(task.target), "attempts": cfg.attempts_for(task.method),
                         "collect_n": cfg.collect_n, "switch": cfg.switch_below_g,
                         "policy": cfg.collect_policy, "tolerance": task.order_tol,
-                        "bundle": task.bundle_version})
+                        "bundle": task.bundle_version,
+                        **({"rule_version": RULE_VERSIONS[task.method]}
+                           if task.method in RULE_VERSIONS else {})})
 
 
 def _cell_path(cfg: EvalConfig, layout: RunLayout, task: CellTask, food: str) -> Path:

@@ -17,6 +17,7 @@ import numpy as np
 
 from cellctl.config.cell import load_cell
 from cellctl.planner.candidates import Candidates, candidates_for
+from cellctl.planner.feedback import ScaleFeedback
 from cellctl.planner.scorers import ModelScorer, OracleFn, OracleScorer, ScoreContext, ScoreSet
 from cellctl.planner.selection import RULES
 from cellctl.vision.frames import Frame
@@ -59,6 +60,7 @@ class Plan:
     p_success: float = float("nan")
     fallback: str = ""
     tolerance_pct: float = DEFAULT_TOLERANCE_PCT
+    feedback: str = ""       # the scale feedback applied, in words ("" when none)
 
 
 def tray_corners(tray_region) -> np.ndarray:
@@ -73,7 +75,7 @@ def tray_corners(tray_region) -> np.ndarray:
 class Planner:
     def __init__(self, bundles: Mapping[str, Bundle] | None = None, dense: bool = True,
                  edge_margin_mm: float | None = None, oracle: OracleFn | None = None,
-                 seed: int = 0) -> None:
+                 seed: int = 0, feedback: ScaleFeedback | None = None) -> None:
         self.bundles: dict[str, Bundle] = dict(bundles or {})
         self.dense = dense
         # grasp points stay this far from the walls: the cell file's motion.edge_margin_mm
@@ -86,10 +88,14 @@ class Planner:
         # rules that bring their own scorer (the explore collection rule): rule -> scorer
         # with score(ctx, candidates, food) -> {score name: per-candidate array}
         self.rule_scorers: dict[str, Any] = {}
+        # the scales' verdict on recent plans (rules with uses_feedback); None: off
+        self.feedback = feedback
 
     def set_bundle(self, bundle: Bundle) -> None:
         self.bundles[bundle.food] = bundle
         self._scorers.pop(bundle.food, None)
+        if self.feedback is not None:
+            self.feedback.forget(bundle.food)
 
     def _bundle(self, food: str | None) -> Bundle | None:
         if food:
@@ -163,6 +169,15 @@ class Planner:
         if rule in self.rule_scorers:
             values.update(self.rule_scorers[rule].score(ctx, cands, food or ""))
         n = len(cands)
+        raw_mean, feedback = None, ""
+        if (self.feedback is not None and getattr(spec.rule, "uses_feedback", False)
+                and bundle is not None and "pred_mean" in values):
+            raw_mean = values["pred_mean"]
+            corr = self.feedback.correction(food or bundle.food, pick_tray)
+            if corr.n:
+                values["pred_mean"], values["pred_std"] = corr.apply(raw_mean,
+                                                                     values["pred_std"])
+                feedback = corr.words(pick_tray)
         predicted = values.get(spec.predicted or "", np.full(n, np.nan))
         uncertainty = values.get(spec.uncertainty or "", np.full(n, np.nan))
         extra = {"tolerance_pct": tolerance_pct} if getattr(spec.rule, "uses_tolerance",
@@ -184,6 +199,9 @@ class Planner:
         u = float(cands.u[choice.index] + offset[0])
         v = float(cands.v[choice.index] + offset[1])
         x, y = frame.px_to_mm(u, v)
+        if raw_mean is not None:
+            self.feedback.planned(food or bundle.food, pick_tray, float(x), float(y),
+                                  float(raw_mean[choice.index]))
         return Plan(
             u_px=u, v_px=v, x_mm=float(x), y_mm=float(y),
             predicted_g=float(predicted[choice.index]),
@@ -196,7 +214,8 @@ class Planner:
             scores=ScoreSet(values) if keep_scores else None, region=offset,
             predicted_std_g=float(values["pred_std"][choice.index])
             if "pred_std" in values else float("nan"),
-            p_success=choice.p_success, fallback=choice.fallback, tolerance_pct=tolerance_pct)
+            p_success=choice.p_success, fallback=choice.fallback, tolerance_pct=tolerance_pct,
+            feedback=feedback)
 
     def _prepare(self, frame: Frame, corners: np.ndarray, stride_px: int,
                  pick_tray: int) -> tuple[ScoreContext, tuple[int, int], Candidates]:

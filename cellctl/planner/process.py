@@ -35,6 +35,7 @@ from cellctl.bus.health import Heartbeat, utime_now
 from cellctl.bus.refusals import clip
 from cellctl.msgs import (
     device_health_t,
+    grasp_result_t,
     oracle_request_t,
     oracle_response_t,
     plan_request_t,
@@ -42,6 +43,7 @@ from cellctl.msgs import (
 )
 from cellctl.notify import SystemdNotifier
 from cellctl.planner.bundles import BundleDirectory
+from cellctl.planner.feedback import DEFAULT_GRASPS, ScaleFeedback
 from cellctl.planner.planner import Plan, PlanError, Planner
 from cellctl.vision.frames import FrameError, decode_frame
 
@@ -146,15 +148,20 @@ class PlannerService:
     def __init__(self, bus: Bus, bundles_dir: str | Path, oracle_timeout_s: float = 2.0,
                  watch_period_s: float = 2.0, dense: bool = True,
                  store_path: str | Path | None = None,
-                 cell_path: str | Path | None = None) -> None:
-        """cell_path: the cell.toml the controller runs with (default: packaged), for the
+                 cell_path: str | Path | None = None,
+                 feedback_grasps: int = DEFAULT_GRASPS) -> None:
+        """feedback_grasps: the served grasps per food and tray behind the scale feedback
+        (`cellctl.planner.feedback`; 0: off).
+        cell_path: the cell.toml the controller runs with (default: packaged), for the
         grasp points' edge margin and the explore rule's gripper geometry."""
         from cellctl.config.cell import load_cell
 
         self.bus = bus
         self.directory = BundleDirectory(Path(bundles_dir))
         cell = load_cell(cell_path)
-        self.planner = Planner(dense=dense, edge_margin_mm=cell.edge_margin_mm)
+        self.planner = Planner(dense=dense, edge_margin_mm=cell.edge_margin_mm,
+                               feedback=ScaleFeedback(feedback_grasps) if feedback_grasps > 0
+                               else None)
         if store_path:   # the explore collection rule learns from the samples stored so far
             from cellctl.planner.explore import ExploreScorer, StoreFeed
             from cellctl.training.physics import geometry_from_config
@@ -177,6 +184,16 @@ class PlannerService:
         self._reload_logged_at = -RELOAD_LOG_S
         bus.subscribe(ch.PLAN_REQUEST, plan_request_t, self._on_request)
         bus.subscribe_raw(ch.PLANNER_RELOAD, self._on_reload)
+        if self.planner.feedback is not None:
+            bus.subscribe(ch.GRASP_RESULT, grasp_result_t, self._on_result)
+
+    def _on_result(self, _channel: str, msg: grasp_result_t) -> None:
+        """The scales' verdict on a grasp: counts for the feedback if it was our plan."""
+        feedback = self.planner.feedback
+        if feedback is not None and feedback.observe(msg.food, int(msg.pick_tray), msg.x_mm,
+                                                     msg.y_mm, msg.measured_g, msg.spill):
+            log.debug("scale feedback: %s (%s) weighed %.1f g", msg.food,
+                      "ab"[int(msg.pick_tray)], msg.measured_g)
 
     def _on_request(self, channel: str, msg: plan_request_t) -> None:
         size = request_size(msg)
@@ -268,9 +285,10 @@ class PlannerService:
         latency = (time.perf_counter() - start) * 1e3
         self.served += 1
         log.info("plan %d: %s for %.1f g at (%.0f, %.0f) mm, predicted %.1f g, %d of %d "
-                 "candidates in the window%s, %.0f ms", msg.request_id, msg.rule, msg.target_g,
-                 plan.x_mm, plan.y_mm, plan.predicted_g, plan.n_in_window, plan.n_candidates,
-                 " (none: closest chosen)" if plan.outside_window else "", latency)
+                 "candidates in the window%s%s, %.0f ms", msg.request_id, msg.rule,
+                 msg.target_g, plan.x_mm, plan.y_mm, plan.predicted_g, plan.n_in_window,
+                 plan.n_candidates, " (none: closest chosen)" if plan.outside_window else "",
+                 f", {plan.feedback}" if plan.feedback else "", latency)
         if plan.fallback:
             log.warning("plan %d (%s, %.1f g): %s", msg.request_id, msg.rule, msg.target_g,
                         plan.fallback)
@@ -305,6 +323,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="the sample store (SQLite), read by the explore collection rule")
     parser.add_argument("--cell", default=None,
                         help="cell.toml, as the controller's --cell (default: packaged)")
+    parser.add_argument("--feedback-grasps", type=int, default=DEFAULT_GRASPS,
+                        help="served grasps per food and tray whose weighed masses correct the "
+                             "p-success predictions (0: off)")
     parser.add_argument("--per-patch", action="store_true",
                         help="score per patch instead of densely (slow; for comparison)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -314,7 +335,8 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(max(1, args.threads))
     bus = Bus(args.url)
     service = PlannerService(bus, args.bundles, args.oracle_timeout, dense=not args.per_patch,
-                             store_path=args.store, cell_path=args.cell)
+                             store_path=args.store, cell_path=args.cell,
+                             feedback_grasps=max(0, args.feedback_grasps))
     notifier = SystemdNotifier()
     stop = {"now": False}
 

@@ -86,6 +86,7 @@ class PSuccessRule:
     ranking says nothing either."""
 
     uses_tolerance = True
+    uses_feedback = True     # the planner's scale feedback corrects its predictive (feedback.py)
 
     def choose(self, predicted: np.ndarray, uncertainty: np.ndarray, target_g: float,
                window_g: float, rng: np.random.Generator, tolerance_pct: float = 10.0

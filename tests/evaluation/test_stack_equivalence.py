@@ -3,17 +3,18 @@
 One seed runs twice. The full stack: `cellctl sim run` (the plant behind its wires), the
 scale, gripper, gantry and camera bridges, the planner and the controller, each its own
 process on the TCP hub, driven by `CellSession` as `cellctl collect` drives it. In
-process: `InProcessCell`, the same `Controller` on memq:// against the in-process
-devices on the event-driven clock. Both get the same controller seed (its random grasp
-and place points), the same pour and the same controller settings overlay, and run 22
-collect cycles, long enough for two direction switches (`switch_below_fraction`), then
-one order of 10 grasps with the baseline rule and a bundle trained here on the full
-stack's stored samples. Compared, cycle by cycle, is what each controller chose on its
-own and what its scales read: pick tray, grasp point and insertion height to 0.1 mm, both
-scales' deltas and the mass to the gram (the scales' 1 g display: equal readings, no
-slack), the spill flag, the planner's prediction. The plant's own truth (what the fingers
-held: SIM_TRUTH on the full stack, the plant's record in process) is compared too, so a
-failure says whether the plant diverged or only a reading did.
+process: `InProcessCell`, the same `Controller` on memq:// against the in-process devices
+on the event-driven clock. Both get the same controller seed (its random grasp and place
+points), the same pour and the same controller settings overlay, and run 22 collect
+cycles, long enough for two direction switches (`switch_below_fraction`), then one order
+of 10 grasps with the p-success rule and a bundle trained here on the full stack's stored
+samples (its scale feedback included: on both paths each grasp's weighed mass must reach
+the planner before the next plan). Compared, cycle by cycle, is what each controller chose
+on its own and what its scales read: pick tray, grasp point and insertion height to 0.1
+mm, both scales' deltas and the mass to the gram (the scales' 1 g display: equal readings,
+no slack), the spill flag, the planner's prediction. The plant's own truth (what the
+fingers held: SIM_TRUTH on the full stack, the plant's record in process) is compared too,
+so a failure says whether the plant diverged or only a reading did.
 
 Where the two may differ, and what the test does about it:
 
@@ -79,7 +80,7 @@ SPEEDUP = 50.0
 COLLECT = 22
 SERVE = 10
 TARGET_G = 20.0
-RULE = "baseline"
+RULE = "p-success"
 TOLERANCE_PCT = 10.0
 # tray a holds a little more than tray b, and the controller switches when its pick tray
 # falls below 48 % of the food of both: a switch after about ten grasps, another after
