@@ -366,7 +366,23 @@ def train_bundle(cfg: EvalConfig, food: str, seed: int, size: int) -> tuple[str,
     return str(bundle), learning_api.bundle_version(bundle), time.perf_counter() - t0
 
 
+PARENT_CHECK_S = 2.0    # how often a worker looks whether its evaluation is still there
+
+
+def _exit_with_parent(parent: int) -> None:
+    """A worker whose evaluation process died (killed, not stopped) stops too, instead of
+    computing and writing cells for nobody: its parent pid changes when it is re-parented."""
+    while True:
+        time.sleep(PARENT_CHECK_S)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
 def _worker_init() -> None:
+    import threading
+
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True,
+                     name="parent-watch").start()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
