@@ -41,7 +41,7 @@ def select_pick_tray(masses: dict[str, float], current: str | None,
     number of grams that suits one fill of the cell starves the grasps of another.
     """
     a, b = float(masses["a"]), float(masses["b"])
-    threshold_g = max(float(threshold_g), float(threshold_fraction) * (a + b))
+    threshold_g = pick_threshold_g(masses, threshold_g, threshold_fraction)
     if current is None:
         tray = "a" if a >= b else "b"
         if masses[tray] < threshold_g:
@@ -61,13 +61,20 @@ def select_pick_tray(masses: dict[str, float], current: str | None,
                                  f"tray {nxt} ({masses[nxt]:.0f} g)")
 
 
+def pick_threshold_g(masses: dict[str, float], threshold_g: float,
+                     threshold_fraction: float = 0.0) -> float:
+    """The food a tray must hold to be picked from: threshold_g, or threshold_fraction of
+    the food in both trays when that is more."""
+    return max(float(threshold_g),
+               float(threshold_fraction) * (float(masses["a"]) + float(masses["b"])))
+
+
 def can_switch_to(masses: dict[str, float], current: str, threshold_g: float,
                   threshold_fraction: float = 0.0) -> bool:
     """Whether the other tray holds enough food to be picked from (select_pick_tray's
     threshold), so that a plan there may take over from the pick tray's."""
-    threshold_g = max(float(threshold_g),
-                      float(threshold_fraction) * (float(masses["a"]) + float(masses["b"])))
-    return float(masses[other_tray(current)]) >= threshold_g
+    return float(masses[other_tray(current)]) >= pick_threshold_g(masses, threshold_g,
+                                                                   threshold_fraction)
 
 
 def random_grasp_point(rng: np.random.Generator, region: TrayRegion,

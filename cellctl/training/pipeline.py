@@ -30,6 +30,7 @@ from cellctl.training.physics import geometry_from_config, train_physics
 from cellctl.vision.inputs import InputNorm, patch_tensor
 from models.estimator import RND_CLIP, ModelSet
 from models.fcn import (
+    LATTICE_PX,
     ErrorHead,
     FCNet,
     Head,
@@ -153,7 +154,7 @@ def _head_output(head: ErrorHead | Head, feats: torch.Tensor, blocks: torch.Tens
     return head(f, b, c).flatten(1)[:, 0]
 
 
-def _train_error_head(head: ErrorHead | Head, feats: torch.Tensor,
+def _train_head(head: ErrorHead | Head, feats: torch.Tensor,
                       blocks: torch.Tensor | None, centre: torch.Tensor | None,
                       target: torch.Tensor, tr: np.ndarray, va: np.ndarray, opts: FitOptions,
                       rng: np.random.Generator, name: str, progress: bool) -> Curve:
@@ -174,9 +175,9 @@ def _train_error_head(head: ErrorHead | Head, feats: torch.Tensor,
 
 def _rnd_inputs(u: torch.Tensor) -> torch.Tensor:
     """RND paper: whitened observations clipped to +-5 (the colour channels; see inputs.py).
-    u: block layout, whose first 3 x 100 columns of each block are the colour channels."""
+    u: block layout, whose first 3 x 10 x 10 columns of each block are the colour channels."""
     ur = u.clone()
-    ur[:, :, :3 * 100].clamp_(-RND_CLIP, RND_CLIP)
+    ur[:, :, :3 * LATTICE_PX ** 2].clamp_(-RND_CLIP, RND_CLIP)
     return ur
 
 
@@ -255,8 +256,10 @@ def train_models(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray,
 
     curves = [_train_mass(models.mass, u, y, tr, va, cfg.fit, rng, "mass", cfg.progress)]
     with torch.no_grad():
-        pred = batched(lambda b: models.mass.forward_blocks(b)[:, 0], u)
         feats, blocks, centre = _flipped_features(models, u)
+        # the mass model's own output: its head on the unflipped stem features
+        pred = _head_output(models.mass.head, feats, blocks, centre,
+                            np.zeros(len(u), np.int64), np.arange(len(u)))
     resid_in = (pred - y).abs()
 
     # out-of-fold residuals: k mass heads on the frozen stem, each blind to one fold
@@ -267,16 +270,16 @@ def train_models(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray,
         torch.manual_seed(cfg.seed * 1000 + f + 1)
         fold_head = Head(cfg.net)
         rest = np.setdiff1d(tr, fold)
-        curves.append(_train_error_head(fold_head, feats, blocks, centre, y, rest, va,
+        curves.append(_train_head(fold_head, feats, blocks, centre, y, rest, va,
                                         cfg.oof_fit, rng, f"mass fold {f + 1}/{k}",
                                         cfg.progress))
         with torch.no_grad():
             out = _head_output(fold_head.eval(), feats, blocks, centre,
                                np.zeros(len(fold), np.int64), fold)
         resid_oof[fold] = (out - y[fold]).abs()
-    curves.append(_train_error_head(models.ee, feats, blocks, centre, resid_in, tr, va,
+    curves.append(_train_head(models.ee, feats, blocks, centre, resid_in, tr, va,
                                     cfg.head_fit, rng, "ee", cfg.progress))
-    curves.append(_train_error_head(models.ee_oof, feats, blocks, centre, resid_oof, tr, va,
+    curves.append(_train_head(models.ee_oof, feats, blocks, centre, resid_oof, tr, va,
                                     cfg.head_fit, rng, "ee-oof", cfg.progress))
     curves.append(_train_rnd(models, _rnd_inputs(u), tr, va, cfg.rnd_fit, rng, cfg.progress))
     del u
