@@ -50,14 +50,16 @@ def key_from_args(args: argparse.Namespace) -> str:
 class CommandGate:
     """`admit(msg)` gives '' for a command to act on, else why it is refused."""
 
-    def __init__(self, device: str, key: str = "", fresh: FreshCommands | None = None) -> None:
+    def __init__(self, device: str, key: str = "", fresh: FreshCommands | None = None,
+                 announce: bool = True) -> None:
         self.device = device
         self.key = key
         self.fresh = fresh or FreshCommands()
-        if key:
-            log.info("%s bridge: device commands must be signed with the site key", device)
-        else:
-            log.warning("%s bridge: %s", device, DEVELOPMENT)
+        if announce:    # not for the in-process devices: one cell per evaluation attempt
+            if key:
+                log.info("%s bridge: device commands must be signed with the site key", device)
+            else:
+                log.warning("%s bridge: %s", device, DEVELOPMENT)
 
     def admit(self, msg: signing.Signable) -> str:
         unsigned = signing.verify(msg, self.key)

@@ -15,6 +15,12 @@ checked first (firmware_bridge/authority.py), and since it covers utime and seq,
 recorded signed command replayed later is refused here. The
 controller and the bridges run on the same PC, so a window of a few seconds is generous;
 on a split deployment the hosts' clocks must agree to within it (NTP).
+
+The remembered pairs live in memory, so a restarted bridge would accept, once more, a
+command recorded in the seconds before its restart. It therefore also refuses every command
+timestamped before it started: no sender can have meant a command for this process before
+the process existed. A controller whose clock lags the bridge's has its commands refused
+only for the first lag-seconds after the bridge starts; its retries carry later stamps.
 """
 
 from __future__ import annotations
@@ -38,6 +44,8 @@ class FreshCommands:
                              f"got {window_s}")
         self.window_s = window_s
         self.wall = wall
+        self.started = wall()
+        self._started_us = math.floor(self.started * 1e6)   # utimes are whole microseconds
         self._accepted: collections.deque[tuple[float, tuple[int, int]]] = collections.deque()
         self._keys: set[tuple[int, int]] = set()
         self.refused = 0
@@ -52,6 +60,10 @@ class FreshCommands:
                 if math.isfinite(age) else "not a time"
             return (f"its timestamp ({when}) is outside the {self.window_s:g} s window "
                     "(stale or replayed)")
+        if utime < self._started_us:
+            self.refused += 1
+            return (f"its timestamp is {self.started - utime / 1e6:.3f} s before this "
+                    "bridge started (sent to an earlier run of it: replayed after a restart)")
         key = (int(utime), int(seq))
         if key in self._keys:
             self.refused += 1

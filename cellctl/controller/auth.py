@@ -92,17 +92,20 @@ class StateWriter:
         self._cond = threading.Condition()
         self._pending: dict | None = None
         self._busy = False
+        self._urgent = False
         self._closed = False
         self.writes = 0
         self.errors = 0
         self._thread: threading.Thread | None = None
 
-    def submit(self, document: dict | Callable[[], dict]) -> None:
+    def submit(self, document: dict | Callable[[], dict], urgent: bool = False) -> None:
         """Queue the newest state (or a function the writer thread calls to take it);
-        returns at once. The thread starts on demand and ends after IDLE_EXIT_S without
-        work."""
+        returns at once. `urgent`: write it without waiting out the period (something the
+        caller must not lose, e.g. a new order). The thread starts on demand and ends after
+        IDLE_EXIT_S without work."""
         with self._cond:
             self._pending = document
+            self._urgent = self._urgent or urgent
             if self._thread is None and not self._closed:
                 self._thread = threading.Thread(target=self._run, daemon=True,
                                                 name=f"state-writer {self.path.name}")
@@ -136,11 +139,13 @@ class StateWriter:
                     self._thread = None
                     self._cond.notify_all()
                     return
-            wait = last + self.period_s - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)             # coalesce: later submits replace the document
-            with self._cond:
+                # coalesce: later submits replace the document; an urgent one ends the wait
+                wait = last + self.period_s - time.monotonic()
+                while wait > 0 and not self._urgent and not self._closed:
+                    self._cond.wait(wait)
+                    wait = last + self.period_s - time.monotonic()
                 document, self._pending = self._pending, None
+                self._urgent = False
                 self._busy = document is not None
             if document is not None:
                 try:
@@ -148,7 +153,7 @@ class StateWriter:
                     self.writes += 1
                 except OSError as exc:
                     self.errors += 1
-                    log.error("could not persist the replay state to %s: %s", self.path, exc)
+                    log.error("could not persist %s: %s", self.path, exc)
                 last = time.monotonic()
             with self._cond:
                 self._busy = False

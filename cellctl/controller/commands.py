@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import uuid
+from collections.abc import Callable
 
 from cellctl.bus import Bus
 from cellctl.bus import channels as ch
@@ -48,6 +49,7 @@ class CommandHandler:
                  rules: OrderRules | None = None) -> None:
         self.bus, self.fsm, self.guard = bus, fsm, guard
         self.cell = fsm.cell
+        self.on_queued: Callable[[], None] | None = None   # the controller's order file
         capacity = getattr(getattr(getattr(self.cell.geometry, "gripper", None), "fingers",
                                    None), "capacity_cm3", None)
         self.rules = rules or OrderRules(self.cell.config, capacity)
@@ -189,6 +191,8 @@ class CommandHandler:
             return
         order = Order.from_msg(msg, self.cell.config.default_tolerance_pct)
         self.cell.orders.append(order)
+        if self.on_queued is not None:
+            self.on_queued()            # on its way to disk before the next tick
         log.info("order %s queued: %d x %g g of %s (%s, tolerance %g %%)", order.order_id,
                  order.count, order.target_g, order.food, order.rule, order.tolerance_pct)
         if self.rules.planner_foods is None and order.rule in self.cell.config.model_rules:

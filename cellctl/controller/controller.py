@@ -43,7 +43,9 @@ class Controller:
         self.commands = CommandHandler(bus, self.fsm, self.guard)
         self.order_file = OrderFile(Path(state_dir) / "orders.json") if state_dir else None
         if self.order_file is not None:
-            restored = self.order_file.load()
+            order_file = self.order_file
+            self.commands.on_queued = lambda: order_file.note(self.cell.orders)
+            restored = order_file.load()
             if restored:
                 self.cell.orders.extend(restored)
                 log.info("restored %d queued order%s (%s); waiting for START", len(restored),

@@ -12,8 +12,11 @@ An order is checked in full before it is queued:
   the gripper's `capacity_cm3` (cell.toml [gripper.fingers]) times the food's density.
 
 The queue is written to `orders.json` in the state directory (atomically, by a background
-writer, within SAVE_PERIOD_S of a change) and read back when the controller starts; the
-orders wait there until an explicit START serve.
+writer, never in the control tick) and read back when the controller starts; the orders
+wait there until an explicit START serve. A new order is written at once, so an order the
+controller has logged as queued survives a crash after the few milliseconds of one write;
+progress (a grasp done, an order finished) is written within SAVE_PERIOD_S, so a crash in
+that time can serve one grasp of an order again after the restart.
 """
 
 from __future__ import annotations
@@ -181,13 +184,16 @@ class OrderFile:
         return (order.order_id, order.remaining, order.done)
 
     def note(self, orders: Iterable[Order]) -> None:
-        """Write the queue if it changed since the last write (cheap when it has not)."""
+        """Write the queue if it changed since the last write (cheap when it has not); at
+        once when it holds an order the last write did not."""
         orders = list(orders)
         key = [self._key(o) for o in orders]
         if key == self._last:
             return
+        known = {k[0] for k in self._last or ()}
         self._last = key
-        self.writer.submit({"version": 1, "orders": [asdict(o) for o in orders]})
+        self.writer.submit({"version": 1, "orders": [asdict(o) for o in orders]},
+                           urgent=any(k[0] not in known for k in key))
 
     def flush(self, timeout_s: float = 5.0) -> bool:
         return self.writer.flush(timeout_s)

@@ -96,6 +96,10 @@ class Field:
 
 
 # XM430-W350 control table (the addresses the bridge and the SDK's ping/read/write use).
+# Checked against the ROBOTIS e-manual's XM430-W350 page (github.com/ROBOTIS-GIT/emanual,
+# docs/en/dxl/x/xm430-w350.md): addresses, sizes and defaults of 0-146 and of both indirect
+# banks agree. Startup Configuration (60) and Backup Ready (147) are later firmware's; that
+# page's version does not list them.
 TABLE: dict[str, Field] = {
     "model_number": Field(0, 2, True, False, MODEL_XM430_W350),
     "model_information": Field(2, 4, True, False, 0),

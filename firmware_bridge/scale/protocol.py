@@ -37,7 +37,9 @@ UNITS = {
     " lb": "pound", " ct": "carat", " mo": "momme",
 }
 
-# A&D error codes (instruction manual, "error codes" of the RS-232C interface).
+# A&D error codes (instruction manual, "error codes" of the RS-232C interface; the same
+# codes and meanings as in public FX-i drivers). FZ-i models add E20 / E21 (internal and
+# calibration mass errors), which a scale on this cell never sends.
 ERROR_CODES = {
     "E00": "communications error: a parity, framing or overrun error on the serial line",
     "E01": "undefined command: the scale does not know the command it was sent",
@@ -47,6 +49,7 @@ ERROR_CODES = {
     "E06": "format error: the command's data is not in the expected format",
     "E07": "parameter error: the command's value is out of range",
     "E11": "stability error: the weight did not settle, so zero or tare was refused",
+    "E17": "out of range: the value is outside what the scale accepts",
 }
 
 

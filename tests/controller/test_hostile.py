@@ -5,6 +5,8 @@ a sample commit that never blocks the tick."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
 import threading
 
@@ -13,6 +15,8 @@ import pytest
 from cellctl.bus import channels as ch
 from cellctl.controller.auth import MAX_SENDERS
 from cellctl.controller.config import load_controller
+from cellctl.controller.context import Order
+from cellctl.controller.orders import OrderFile
 from cellctl.mocks.rig import with_config
 from cellctl.msgs import cell_command_t, device_health_t
 
@@ -132,6 +136,24 @@ def test_the_queue_survives_a_restart_and_waits_for_start(make_rig, caplog):
     assert again.controller.flush()
     third = make_rig(state_dir=rig.tmp / "state")
     assert not third.controller.cell.orders                    # served and cancelled: gone
+
+
+def test_a_new_order_goes_to_disk_at_once_and_progress_within_the_save_period(tmp_path):
+    """What the controller logged as queued is not lost in a crash a moment later: a new
+    order skips the writer's coalescing period, a grasp done waits it out."""
+    orders = OrderFile(tmp_path / "orders.json")
+    orders.writer.period_s = 3600.0          # a period no test waits out
+    first = Order("o1", "coffee", 22.0, 3, 10.0, "baseline", 3)
+    orders.note([first])                    # the first write after a quiet period: at once
+    assert orders.flush(5.0)
+    orders.note([dataclasses.replace(first, remaining=2, done=1)])     # progress: waits
+    assert not orders.flush(0.3)
+    second = Order("o2", "rice", 40.0, 1, 5.0, "p-success", 1)
+    orders.note([dataclasses.replace(first, remaining=2, done=1), second])     # new: at once
+    assert orders.flush(5.0)
+    saved = json.loads((tmp_path / "orders.json").read_text())["orders"]
+    assert [(o["order_id"], o["remaining"]) for o in saved] == [("o1", 2), ("o2", 1)]
+    orders.close()
 
 
 # ---------------------------------------------------------------- floods

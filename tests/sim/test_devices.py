@@ -10,6 +10,7 @@ import pytest
 
 from cellctl.bus import Bus
 from cellctl.bus import channels as ch
+from cellctl.bus.signing import sign
 from cellctl.controller.clock import FakeClock
 from cellctl.controller.decisions import grasp_height, insertion_z
 from cellctl.msgs import (
@@ -32,11 +33,12 @@ HOME = (716.0, 600.0, 300.0)
 
 
 class Bench:
-    def __init__(self) -> None:
+    def __init__(self, key: str = "") -> None:
         self.bus = Bus("memq://")
         self.clock = FakeClock()
         self.plant = Plant.for_food("coffee", 5, self.clock, home_xyz=HOME)
-        self.cell = DeviceCell(self.bus, self.plant, home_xyz=HOME)
+        self.cell = DeviceCell(self.bus, self.plant, home_xyz=HOME, key=key)
+        self.key = key
         self.heard: dict[str, list] = {}
         for channel, kind in ((ch.SCALE_READING["a"], scale_reading_t),
                               (ch.SCALE_READING["b"], scale_reading_t),
@@ -62,21 +64,21 @@ class Bench:
                 return
             self.clock.advance(max(nxt - self.clock.monotonic(), 1e-4))
 
-    def gantry(self, command: int, xyz=(math.nan,) * 3) -> int:
+    def gantry(self, command: int, xyz=(math.nan,) * 3, key: str | None = None) -> int:
         self.seq += 1
         msg = gantry_command_t()
-        msg.seq, msg.command = self.seq, command
+        msg.utime, msg.seq, msg.command = self.clock.utime(), self.seq, command
         msg.x_mm, msg.y_mm, msg.z_mm = xyz
         msg.speed_mm_s = math.nan
-        self.bus.publish(ch.GANTRY_COMMAND, msg)
+        self.bus.publish(ch.GANTRY_COMMAND, sign(msg, self.key if key is None else key))
         return self.seq
 
-    def gripper(self, command: int) -> int:
+    def gripper(self, command: int, key: str | None = None) -> int:
         self.seq += 1
         msg = gripper_command_t()
-        msg.seq, msg.command = self.seq, command
+        msg.utime, msg.seq, msg.command = self.clock.utime(), self.seq, command
         msg.goal_position_deg = msg.goal_current_ma = math.nan
-        self.bus.publish(ch.GRIPPER_COMMAND, msg)
+        self.bus.publish(ch.GRIPPER_COMMAND, sign(msg, self.key if key is None else key))
         return self.seq
 
 
@@ -191,5 +193,42 @@ def test_a_point_without_depth_is_never_the_oracles_choice():
         expected, noise = oracle.expected_at_insertion(sim, 0, xs, ys,
                                                        np.array([10.0, math.nan]))
         assert expected[0] > 0 and expected[1] == -1e9 and noise[1] == math.inf
+    finally:
+        cell.close()
+
+
+def test_with_a_site_key_only_the_controllers_commands_move_the_devices_and_anyone_stops():
+    bench = Bench(key="site-key")
+    bench.run(0.2)
+    start = bench.plant.xyz
+    target = (start[0] - 50.0, start[1], start[2])
+    bench.gantry(gantry_command_t.MOVE, target, key="")            # unsigned
+    bench.gantry(gantry_command_t.MOVE, target, key="another-key")  # forged
+    bench.gripper(gripper_command_t.CLOSE, key="")
+    bench.run(2.0)
+    assert bench.plant.xyz == start and bench.cell.gripper.state == gripper_status_t.OPEN
+    assert bench.cell.gantry.refused == 2 and bench.cell.gripper.refused == 1
+    assert "requires a signature" in bench.bus.last_rejection
+    # the holder of the key moves it; the same command once more is a replay
+    bench.gantry(gantry_command_t.MOVE, target)
+    bench.run(2.0)
+    again = bench.cell.gantry.commands[-1]
+    assert bench.plant.xyz == pytest.approx(target, abs=0.01)
+    bench.bus.publish(ch.GANTRY_COMMAND, again)
+    bench.bus.drain()
+    assert bench.cell.gantry.refused == 3 and "replayed" in bench.bus.last_rejection
+    # an e-stop needs no key, and latches
+    bench.gantry(gantry_command_t.ESTOP, key="")
+    bench.gantry(gantry_command_t.MOVE, start)
+    bench.run(2.0)
+    assert bench.cell.gantry.latch.latched and bench.plant.xyz == pytest.approx(target, abs=0.01)
+
+
+def test_a_signed_in_process_cell_runs_its_cycle():
+    cell = InProcessCell(seed=3, key="site-key")
+    try:
+        records = cell.collect(2)
+        assert len(records) == 2 and all(not r.refused and r.measured_g >= 0 for r in records)
+        assert cell.devices.gantry.refused == 0 and cell.devices.gripper.refused == 0
     finally:
         cell.close()

@@ -1,25 +1,46 @@
-"""What every in-process device shares: the bus, the plant, a steady status period, and the
-time of its next event (so the loop can jump there instead of ticking)."""
+"""What every in-process device shares: the bus, the plant, a steady status period, the
+time of its next event (so the loop can jump there instead of ticking), and the bridges'
+command gate.
+
+The gate is the bridges' own (firmware_bridge/authority.py): with a site key a command must
+carry the controller's signature, and with or without one it must be fresh and new (on the
+simulated clock), so what the bridges refuse the in-process devices refuse too, with the
+same reason on the bus's rejection log. Stops pass without it, as at the bridges.
+"""
 
 from __future__ import annotations
 
 import math
 
 from cellctl.bus import Bus
+from cellctl.bus.signing import Signable
 from cellctl.sim.devices.plant import Plant
+from firmware_bridge.authority import CommandGate
+from firmware_bridge.freshness import FreshCommands
 
 
 class SimDevice:
     name = ""
     period_s = 0.05          # the bridge's steady status period
 
-    def __init__(self, bus: Bus, plant: Plant) -> None:
+    def __init__(self, bus: Bus, plant: Plant, key: str = "") -> None:
         self.bus, self.plant = bus, plant
         self.clock = plant.clock
         self.faults = plant.faults
+        self.gate = CommandGate(self.name, key, FreshCommands(wall=self.clock.wall),
+                                announce=False)
+        self.refused = 0
         self.seq = 0
         self._next_status = self.clock.monotonic()
         self._publish_now = False
+
+    def admit(self, channel: str, msg: Signable, words: str) -> bool:
+        """Whether `msg` passes the bridges' gate; a refusal goes to the bus with its reason."""
+        reason = self.gate.admit(msg)
+        if reason:
+            self.refused += 1
+            self.bus.reject(channel, f"refused {words} seq {msg.seq}: {reason}")  # type: ignore[attr-defined]
+        return not reason
 
     def due(self) -> float:
         """Monotonic time of this device's next event (a status, a move that ends)."""

@@ -1,8 +1,9 @@
 """Every in-process device on one bus, sharing one plant: `DeviceCell(bus, plant)`.
 
 `only=[...]` builds just some of them, so they can stand in for the devices a cell lacks
-while the others are real or emulated. `due()` is the time of the next event of any of
-them; `tick()` lets each do what is due now.
+while the others are real or emulated. `key` is the site key the gantry and gripper
+require, as the bridges do ('': development, unsigned commands accepted). `due()` is the
+time of the next event of any of them; `tick()` lets each do what is due now.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ DEVICES = ("scale_a", "scale_b", "gripper", "gantry", "camera")
 class DeviceCell:
     def __init__(self, bus: Bus, plant: Plant, only: list[str] | None = None,
                  home_xyz: tuple[float, float, float] | None = None,
-                 perfect_depth: bool = False) -> None:
+                 perfect_depth: bool = False, key: str = "") -> None:
         wanted = list(DEVICES if only is None else only)
         unknown = set(wanted) - set(DEVICES)
         if unknown:
@@ -32,8 +33,9 @@ class DeviceCell:
         self.plant = plant
         self.scale_a = SimScale(bus, plant, "a") if "scale_a" in wanted else None
         self.scale_b = SimScale(bus, plant, "b") if "scale_b" in wanted else None
-        self.gripper = SimGripper(bus, plant) if "gripper" in wanted else None
-        self.gantry = SimGantry(bus, plant, home_xyz=home_xyz) if "gantry" in wanted else None
+        self.gripper = SimGripper(bus, plant, key) if "gripper" in wanted else None
+        self.gantry = SimGantry(bus, plant, home_xyz=home_xyz, key=key) \
+            if "gantry" in wanted else None
         self.camera = SimCamera(bus, plant, perfect_depth) if "camera" in wanted else None
         self.devices: list[SimDevice] = [d for d in (self.scale_a, self.scale_b, self.gripper,
                                                      self.gantry, self.camera) if d is not None]

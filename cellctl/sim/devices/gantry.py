@@ -12,6 +12,7 @@ from cellctl.sim.devices.base import SimDevice
 from cellctl.sim.devices.plant import Plant
 from firmware_bridge.estop import EstopLatch
 from firmware_bridge.gantry.config import GantryConfig
+from firmware_bridge.gantry.limits import COMMAND_WORDS
 
 DRIVE_FAULT = "drive Z: following error too large (error code 0x8611)"
 
@@ -35,8 +36,8 @@ class SimGantry(SimDevice):
     period_s = 0.05          # the gantry bridge's STATUS_PERIOD_S
 
     def __init__(self, bus, plant: Plant, config: GantryConfig | None = None,
-                 home_xyz: tuple[float, float, float] | None = None) -> None:
-        super().__init__(bus, plant)
+                 home_xyz: tuple[float, float, float] | None = None, key: str = "") -> None:
+        super().__init__(bus, plant, key)
         cfg = config or GantryConfig()
         self.cfg = cfg
         self.speed_mm_s, self.max_speed_mm_s = cfg.speed_mm_s, cfg.max_speed_mm_s
@@ -61,10 +62,14 @@ class SimGantry(SimDevice):
         self.target_reached = False
         self.publish_soon()
 
-    def _on_command(self, _channel: str, msg: gantry_command_t) -> None:
+    def _on_command(self, channel: str, msg: gantry_command_t) -> None:
         now = self.clock.monotonic()
         self.commands.append(msg)
         self.publish_soon()
+        stop = msg.command in (gantry_command_t.STOP, gantry_command_t.ESTOP)   # from anyone
+        if not stop and not self.admit(channel, msg, COMMAND_WORDS.get(
+                msg.command, f"command {msg.command}")):
+            return
         if msg.command == gantry_command_t.STOP:
             self.step(now)
             self.move = None

@@ -11,6 +11,7 @@ from cellctl.msgs import gripper_command_t, gripper_status_t
 from cellctl.sim.devices.base import SimDevice
 from cellctl.sim.devices.plant import Plant
 from firmware_bridge.estop import EstopLatch
+from firmware_bridge.gripper.limits import COMMAND_WORDS
 
 OVERLOAD_BIT = 0x20
 OPEN_DEG, CLOSED_DEG = 0.0, 40.0
@@ -22,8 +23,8 @@ class SimGripper(SimDevice):
     period_s = 0.05
     op_s = (CLOSED_DEG - OPEN_DEG) / SPEED_DPS
 
-    def __init__(self, bus, plant: Plant) -> None:
-        super().__init__(bus, plant)
+    def __init__(self, bus, plant: Plant, key: str = "") -> None:
+        super().__init__(bus, plant, key)
         self.state = gripper_status_t.OPEN
         self.command_seq = 0
         self.hardware_error = 0
@@ -43,10 +44,13 @@ class SimGripper(SimDevice):
                 self.commands[-1] == gripper_command_t.CLOSE else gripper_status_t.OPEN
         self.publish_soon()
 
-    def _on_command(self, _channel: str, msg: gripper_command_t) -> None:
+    def _on_command(self, channel: str, msg: gripper_command_t) -> None:
         now = self.clock.monotonic()
         self.commands.append(msg.command)
         self.publish_soon()
+        if msg.command != gripper_command_t.ESTOP and not self.admit(     # ESTOP: from anyone
+                channel, msg, COMMAND_WORDS.get(msg.command, f"command {msg.command}")):
+            return
         if msg.command == gripper_command_t.REBOOT:
             self.hardware_error, self.fault = 0, ""
             self.state, self.command_seq, self.pending = gripper_status_t.OPEN, msg.seq, None

@@ -13,7 +13,9 @@ SIM_ORACLE_REQUEST, scored by `cellctl.sim.oracle`), on the event-driven fake cl
 `EventLoop`. `collect` and `serve` return one `CycleRecord` per grasp result the
 controller published: what it chose (pick tray, grasp point, insertion height, rule,
 prediction), what its scales read (both deltas, the mass, the spill flag), and beside it
-the plant's truth of that grasp (never used by a decision).
+the plant's truth of that grasp (never used by a decision). With `key=` (a site key) the
+controller signs its device commands and the devices refuse any that are not signed, as on
+the line; the in-process cell signs the commands and orders it sends the controller.
 
 Nothing here chooses a tray, a point or a height or settles a reading: the controller
 does. `snapshot()` / `InProcessCell.restore()` save and resume the plant and the
@@ -121,7 +123,7 @@ class InProcessCell:
                  bundle: str | Path | None = None, controller_seed: int | None = None,
                  current_tray: str | None = None, food_name: str | None = None,
                  tray_a_g: float | None = None, tray_b_g: float | None = None,
-                 quiet: bool = True) -> None:
+                 quiet: bool = True, key: str = "") -> None:
         self._levels = {name: logging.getLogger(name).level for name in ("controller", "planner")}
         if quiet:
             # thousands of cycles: the controller's and planner's per-transition INFO lines
@@ -136,6 +138,7 @@ class InProcessCell:
         self.store_path = Path(store_path) if store_path else work / "samples.db"
         self.bus = Bus("memq://")
         self.clock = FakeClock()
+        self.key = key          # the site key: the controller signs, the devices check
         self.geometry = load_cell()
         g = self.geometry
         home = (g.home_x_mm, g.home_y_mm, g.home_z_mm)
@@ -145,7 +148,7 @@ class InProcessCell:
             sim = SimCell(food_with_fill(profile, tray_a_g, tray_b_g), seed=seed)
         self.faults = FaultScript(rules, start=self.clock.monotonic())
         self.plant = Plant(sim, self.clock, self.faults, home)
-        self.devices = DeviceCell(self.bus, self.plant, home_xyz=home)
+        self.devices = DeviceCell(self.bus, self.plant, home_xyz=home, key=key)
         self.config = config if config is not None else eval_config(food=self.food)
         if isinstance(food, str) and food.endswith(".toml") and not self.config.foods_dir:
             # orders name foods the cell knows: a profile file's folder is the site's
@@ -153,7 +156,7 @@ class InProcessCell:
                 self.config, foods_dir=str(Path(food).resolve().parent))
         self.controller = Controller(self.bus, self.config, self.geometry, self.clock,
                                      store_path=self.store_path, state_dir=work / "state",
-                                     key="", seed=seed if controller_seed is None
+                                     key=key, seed=seed if controller_seed is None
                                      else controller_seed)
         self.controller.cell.current_tray = current_tray
         from cellctl.planner.process import PlannerService
@@ -233,15 +236,15 @@ class InProcessCell:
     def command(self, command: str, mode: str = "", cycles: int = 0) -> None:
         """A cell command (`cellctl order`'s word: start, stop, reset, ...) on the fake clock."""
         self.bus.publish(ch.CELL_COMMAND, make_command(
-            command, mode, cycles, sender="inprocess", utime=self.clock.utime(),
-            seq=self._next_seq()))
+            command, mode, cycles, sender="inprocess", key=self.key,
+            utime=self.clock.utime(), seq=self._next_seq()))
         self.loop.step()
 
     def order(self, target_g: float, count: int, rule: str, tolerance_pct: float = 0.0,
               order_id: str = "") -> str:
         seq = self._next_seq()
         msg = make_order(float(target_g), int(count), self.food, rule, float(tolerance_pct),
-                         order_id=order_id or f"o{seq}", sender="inprocess",
+                         order_id=order_id or f"o{seq}", sender="inprocess", key=self.key,
                          utime=self.clock.utime(), seq=seq)
         self.bus.publish(ch.ORDER, msg)
         self.loop.step()
