@@ -214,5 +214,7 @@ class Bus:
         return self._lcm.fileno()
 
     def close(self) -> None:
-        # lcm.LCM has no close(); dropping the last reference releases the socket.
+        # lcm.LCM has no close(); dropping the last reference releases the socket and the
+        # subscribers' handlers (which the garbage collector cannot find through the C
+        # object: an owner whose handlers refer back to it is freed only this way).
         self._lcm = None  # type: ignore[assignment]

@@ -232,3 +232,18 @@ def test_a_signed_in_process_cell_runs_its_cycle():
         assert cell.devices.gantry.refused == 0 and cell.devices.gripper.refused == 0
     finally:
         cell.close()
+
+
+def test_a_closed_in_process_cell_is_freed():
+    """An evaluation worker runs thousands of cells one after another: a closed cell (its
+    plant, frames and planner) must not stay behind in memory."""
+    import gc
+    import weakref
+
+    cell = InProcessCell(seed=4)
+    cell.collect(1)
+    cell.close()
+    ref = weakref.ref(cell)
+    del cell
+    gc.collect()
+    assert ref() is None

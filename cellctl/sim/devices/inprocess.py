@@ -347,3 +347,9 @@ class InProcessCell:
         if store is not None:
             store.close()
         self._tmp.cleanup()
+        # The LCM instance holds every subscriber's handler, and through them this cell;
+        # it is a C object the garbage collector cannot see into, so without this the
+        # whole cell (plant, frames, planner models) would outlive every run of a worker.
+        self.bus.close()
+        for name, level in self._levels.items():
+            logging.getLogger(name).setLevel(level)
