@@ -17,6 +17,11 @@ the plant's truth of that grasp (never used by a decision). With `key=` (a site 
 controller signs its device commands and the devices refuse any that are not signed, as on
 the line; the in-process cell signs the commands and orders it sends the controller.
 
+The planner's networks run in this process on torch's threads: a script that runs cells
+beside other busy processes should call `torch.set_num_threads(1)` first, as `cellctl eval`'s
+workers do (with torch's default, one thread per core, its convolutions contend with the
+other processes and a plan can take ten times as long).
+
 Nothing here chooses a tray, a point or a height or settles a reading: the controller
 does. `snapshot()` / `InProcessCell.restore()` save and resume the plant and the
 controller's direction (the tray it picks from), so several runs can start from one state.
