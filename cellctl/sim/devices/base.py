@@ -11,6 +11,7 @@ same reason on the bus's rejection log. Stops pass without it, as at the bridges
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 from cellctl.bus import Bus
 from cellctl.bus.signing import Signable
@@ -34,12 +35,15 @@ class SimDevice:
         self._next_status = self.clock.monotonic()
         self._publish_now = False
 
-    def admit(self, channel: str, msg: Signable, words: str) -> bool:
-        """Whether `msg` passes the bridges' gate; a refusal goes to the bus with its reason."""
+    def admit(self, channel: str, msg: Signable, words: Mapping[int, str]) -> bool:
+        """Whether `msg` passes the bridges' gate; a refusal goes to the bus with its reason
+        (`words`: the bridge's command names, as its limits.COMMAND_WORDS)."""
         reason = self.gate.admit(msg)
         if reason:
             self.refused += 1
-            self.bus.reject(channel, f"refused {words} seq {msg.seq}: {reason}")  # type: ignore[attr-defined]
+            code, seq = msg.command, msg.seq  # type: ignore[attr-defined]
+            self.bus.reject(channel, f"refused {words.get(code, f'command {code}')} seq {seq}: "
+                                     f"{reason}")
         return not reason
 
     def due(self) -> float:

@@ -66,11 +66,7 @@ class SimGantry(SimDevice):
         now = self.clock.monotonic()
         self.commands.append(msg)
         self.publish_soon()
-        stop = msg.command in (gantry_command_t.STOP, gantry_command_t.ESTOP)   # from anyone
-        if not stop and not self.admit(channel, msg, COMMAND_WORDS.get(
-                msg.command, f"command {msg.command}")):
-            return
-        if msg.command == gantry_command_t.STOP:
+        if msg.command == gantry_command_t.STOP:     # STOP and ESTOP: from anyone
             self.step(now)
             self.move = None
             if self.state != gantry_status_t.FAULT:
@@ -80,6 +76,8 @@ class SimGantry(SimDevice):
         if msg.command == gantry_command_t.ESTOP:
             self.command_seq = msg.seq
             self.latch.trip("ESTOP command")
+            return
+        if not self.admit(channel, msg, COMMAND_WORDS):
             return
         if msg.command == gantry_command_t.FAULT_RESET:
             self.latch.release("FAULT_RESET")

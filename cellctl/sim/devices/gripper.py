@@ -48,16 +48,15 @@ class SimGripper(SimDevice):
         now = self.clock.monotonic()
         self.commands.append(msg.command)
         self.publish_soon()
-        if msg.command != gripper_command_t.ESTOP and not self.admit(     # ESTOP: from anyone
-                channel, msg, COMMAND_WORDS.get(msg.command, f"command {msg.command}")):
+        if msg.command == gripper_command_t.ESTOP:      # from anyone
+            self.command_seq = msg.seq
+            self.latch.trip("ESTOP command")
+            return
+        if not self.admit(channel, msg, COMMAND_WORDS):
             return
         if msg.command == gripper_command_t.REBOOT:
             self.hardware_error, self.fault = 0, ""
             self.state, self.command_seq, self.pending = gripper_status_t.OPEN, msg.seq, None
-            return
-        if msg.command == gripper_command_t.ESTOP:
-            self.command_seq = msg.seq
-            self.latch.trip("ESTOP command")
             return
         if msg.command == gripper_command_t.RESET:
             self.command_seq = msg.seq
