@@ -79,6 +79,17 @@ def _compress(raw: np.ndarray, compression: int) -> bytes:
     raise FrameError(f"unknown compression code {compression}")
 
 
+def depth_units(depth_mm: np.ndarray, scale_mm: float) -> np.ndarray:
+    """Depth as uint16 in units of `scale_mm`: rounded to the nearest unit, 1..65535 where
+    there is a return, 0 where there is none (NaN, or not finite). In float32 and in place:
+    it runs on every frame of every cycle."""
+    units = np.divide(depth_mm, scale_mm, dtype=np.float32)
+    np.rint(units, out=units)
+    np.clip(units, 1, 65535, out=units)
+    units[~np.isfinite(depth_mm)] = 0
+    return units.astype("<u2")
+
+
 def encode_frame(frame: Frame, rgb_compression: int = NONE, depth_compression: int = NONE,
                  utime: int | None = None) -> rgbd_frame_t:
     """Depth travels as uint16 in units of 0.1 mm (0 = no return), lossless with PNG or zlib."""
@@ -103,13 +114,11 @@ def encode_frame(frame: Frame, rgb_compression: int = NONE, depth_compression: i
     msg.rgb_size = len(msg.rgb)
 
     scale = 0.1
-    depth = frame.depth_mm
-    units = np.where(np.isfinite(depth), np.clip(np.round(depth / scale), 1, 65535), 0)
     msg.depth_format = rgbd_frame_t.DEPTH_UINT16
     msg.depth_compression = depth_compression
     msg.depth_row_stride = w * 2
     msg.depth_scale = scale
-    msg.depth = _compress(units.astype("<u2"), depth_compression)
+    msg.depth = _compress(depth_units(frame.depth_mm, scale), depth_compression)
     msg.depth_size = len(msg.depth)
     return msg
 

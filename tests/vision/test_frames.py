@@ -15,6 +15,7 @@ from cellctl.vision.frames import (
     Frame,
     FrameError,
     decode_frame,
+    depth_units,
     encode_frame,
 )
 from cellctl.vision.patches import crop
@@ -39,6 +40,14 @@ def test_lossless_round_trip(rgb_compression: int, depth_compression: int) -> No
     finite = np.isfinite(frame.depth_mm)
     assert np.max(np.abs(back.depth_mm[finite] - frame.depth_mm[finite])) <= 0.05 + 1e-4
     assert back.frame_id == 7
+
+
+def test_depth_travels_in_tenths_of_a_mm_with_zero_for_no_return() -> None:
+    depth = np.array([[812.34, 812.36, 0.04, -3.0, 1e9, np.nan, np.inf, -np.inf]], np.float32)
+    units = depth_units(depth, 0.1)
+    assert units.dtype == np.dtype("<u2")
+    # nearest unit; a return too close or too far is clamped into 1..65535; none is 0
+    assert units.tolist() == [[8123, 8124, 1, 1, 65535, 0, 0, 0]]
 
 
 def test_jpeg_rgb_is_close() -> None:
