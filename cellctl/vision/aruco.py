@@ -4,10 +4,22 @@ The markers sit outside the tray's inner corners (`cell.toml`: ids, dictionary, 
 gap). Every detected marker of a tray gives four image points whose cell positions are
 known; a homography fitted to them maps the tray's inner corners into the image, so
 the region follows the markers even when the camera has moved a little.
+
+Each marker is first looked for in a window around where `cell.toml` puts it
+(`SEARCH_MARGIN_MM` on every side): eight windows of about 300 px square are a quarter of
+the whole frame's detection time, and tray location runs on every cycle. When any tray
+marker is not in its window (the camera moved further than the margin, a marker is
+covered or dirty) the whole frame is searched instead, so the windows never lose a marker
+the whole-frame search would find. A marker found in its window has exactly the corners
+the whole-frame search gives it: OpenCV's thresholds and contours are local (the largest
+threshold window is 23 px, well inside the margin), and the one limit that scales with
+the image (a candidate's perimeter, as a fraction of the image's larger side) is set for
+each window so that it stays the whole frame's in pixels.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import cv2
@@ -47,25 +59,86 @@ def marker_squares_mm(geometry: CellGeometry, tray: TrayGeometry) -> dict[int, n
 
 
 _PAD = 32
+SEARCH_MARGIN_MM = 60.0     # a marker's search window reaches this far beyond where it should be
 
 
-def _detector(dictionary: str) -> cv2.aruco.ArucoDetector:
+@functools.lru_cache(maxsize=64)
+def _detector(dictionary: str, side_px: int = 0, frame_side_px: int = 0
+              ) -> cv2.aruco.ArucoDetector:
+    """OpenCV's detector with its default parameters; for a window of larger side side_px
+    cut from a frame of larger side frame_side_px (both padded), its perimeter limits are
+    rescaled to stay the frame's in pixels."""
     aruco_dict = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
-    return cv2.aruco.ArucoDetector(aruco_dict, cv2.aruco.DetectorParameters())
+    params = cv2.aruco.DetectorParameters()
+    if side_px and frame_side_px:
+        scale = frame_side_px / side_px
+        params.minMarkerPerimeterRate *= scale
+        params.maxMarkerPerimeterRate *= scale
+    return cv2.aruco.ArucoDetector(aruco_dict, params)
 
 
-def detect_markers(rgb: np.ndarray, dictionary: str) -> dict[int, np.ndarray]:
-    """Marker id -> its 4 image corners (px, ArUco order). Unknown ids are kept too."""
-    gray = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+def _gray(rgb: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+
+
+def _detect(gray: np.ndarray, detector: cv2.aruco.ArucoDetector) -> dict[int, np.ndarray]:
     # OpenCV's detector misses markers a few pixels from the image border; a replicated
     # border around the image lets it see them, and the offset is taken off again.
-    gray = cv2.copyMakeBorder(gray, _PAD, _PAD, _PAD, _PAD, cv2.BORDER_REPLICATE)
-    corners, ids, _ = _detector(dictionary).detectMarkers(gray)
+    padded = cv2.copyMakeBorder(gray, _PAD, _PAD, _PAD, _PAD, cv2.BORDER_REPLICATE)
+    corners, ids, _ = detector.detectMarkers(padded)
     found: dict[int, np.ndarray] = {}
     if ids is None:
         return found
     for marker_corners, marker_id in zip(corners, ids.ravel(), strict=True):
         found[int(marker_id)] = marker_corners.reshape(4, 2).astype(np.float64) - _PAD
+    return found
+
+
+def detect_markers(rgb: np.ndarray, dictionary: str) -> dict[int, np.ndarray]:
+    """Marker id -> its 4 image corners (px, ArUco order), the whole frame searched.
+    Unknown ids are kept too."""
+    return _detect(_gray(rgb), _detector(dictionary))
+
+
+def search_windows(frame: Frame, geometry: CellGeometry,
+                   margin_mm: float = SEARCH_MARGIN_MM) -> dict[int, tuple[int, int, int, int]]:
+    """Tray marker id -> the image window (u0, v0, u1, v1, px, clipped to the frame) its
+    search looks in: where cell.toml puts the marker, margin_mm beyond it on every side."""
+    rows, cols = frame.rgb.shape[:2]
+    margin_px = margin_mm / frame.mm_per_px
+    windows = {}
+    for tray in geometry.trays.values():
+        for marker_id, square in marker_squares_mm(geometry, tray).items():
+            us, vs = frame.mm_to_px(square[:, 0], square[:, 1])
+            u0 = max(int(np.floor(us.min() - margin_px)), 0)
+            v0 = max(int(np.floor(vs.min() - margin_px)), 0)
+            u1 = min(int(np.ceil(us.max() + margin_px)), cols)
+            v1 = min(int(np.ceil(vs.max() + margin_px)), rows)
+            if u1 > u0 and v1 > v0:
+                windows[marker_id] = (u0, v0, u1, v1)
+    return windows
+
+
+def detect_expected(frame: Frame, geometry: CellGeometry,
+                    margin_mm: float = SEARCH_MARGIN_MM) -> dict[int, np.ndarray] | None:
+    """Every tray marker, each found in its own search window (`search_windows`); None
+    when any of them is not there (then search the whole frame)."""
+    gray = _gray(frame.rgb)
+    frame_side = max(gray.shape) + 2 * _PAD
+    windows = search_windows(frame, geometry, margin_mm)
+    found: dict[int, np.ndarray] = {}
+    for tray in geometry.trays.values():
+        for marker_id in tray.marker_ids:
+            window = windows.get(marker_id)
+            if window is None:
+                return None
+            u0, v0, u1, v1 = window
+            side = max(u1 - u0, v1 - v0) + 2 * _PAD
+            seen = _detect(gray[v0:v1, u0:u1],
+                           _detector(geometry.aruco_dictionary, side, frame_side))
+            if marker_id not in seen:
+                return None
+            found[marker_id] = seen[marker_id] + np.array([u0, v0], np.float64)
     return found
 
 
@@ -96,8 +169,11 @@ def _region(frame: Frame, geometry: CellGeometry, tray: TrayGeometry,
 
 
 def find_trays(frame: Frame, geometry: CellGeometry, min_markers: int = 3) -> dict[str, TrayRegion]:
-    """{tray name: TrayRegion} for both trays; raises TrayNotFound naming what was missing."""
-    found = detect_markers(frame.rgb, geometry.aruco_dictionary)
+    """{tray name: TrayRegion} for both trays; raises TrayNotFound naming what was missing.
+    Each marker is looked for where it should be first, then in the whole frame."""
+    found = detect_expected(frame, geometry)
+    if found is None:
+        found = detect_markers(frame.rgb, geometry.aruco_dictionary)
     return {name: _region(frame, geometry, tray, found, min_markers)
             for name, tray in geometry.trays.items()}
 

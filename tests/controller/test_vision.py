@@ -9,7 +9,13 @@ from cellctl.controller.clock import FakeClock
 from cellctl.controller.config import load_cell
 from cellctl.sim.devices.camera import SimCamera
 from cellctl.sim.devices.plant import Plant
-from cellctl.vision.aruco import TrayNotFound, find_trays
+from cellctl.vision.aruco import (
+    SEARCH_MARGIN_MM,
+    TrayNotFound,
+    detect_expected,
+    detect_markers,
+    find_trays,
+)
 from cellctl.vision.fill import DepthAverager, fill_depth, inpaint_depth
 from cellctl.vision.frames import Frame
 
@@ -63,6 +69,52 @@ def test_three_markers_are_enough_and_two_are_not(camera):
     covered[0:70, 660:720] = 175         # marker 1 hidden too
     with pytest.raises(TrayNotFound, match=r"tray a: saw 2 of its 4.*\[0, 1\]"):
         find_trays(Frame(covered, frame.depth_mm, 1.0, 0.0, 0.0, 900.0), geometry)
+
+
+def test_markers_found_in_their_windows_have_the_whole_frame_corners():
+    """The windowed search is a shortcut, not another detector: on frames of several foods
+    and dug-up trays, every marker it finds has bit for bit the corners of the search of
+    the whole frame."""
+    from cellctl.config.food import load_food
+    from cellctl.sim.cell import SimCell
+
+    geometry = load_cell()
+    rng = np.random.default_rng(7)
+    for food in ("rice", "peanuts"):
+        sim = SimCell(load_food(food), seed=int(rng.integers(1000)))
+        for _ in range(3):
+            frame = sim.render()
+            windowed = detect_expected(frame, geometry)
+            assert windowed is not None
+            whole = detect_markers(frame.rgb, geometry.aruco_dictionary)
+            assert sorted(windowed) == list(range(8))
+            for marker_id, corners in windowed.items():
+                np.testing.assert_array_equal(corners, whole[marker_id])
+            for _ in range(6):   # the next frame after a few grasps, poured onto the other tray
+                tray = int(rng.integers(2))
+                x, y = float(rng.uniform(100, 620) + 710 * tray), float(rng.uniform(110, 400))
+                z = float(sim.surface_height(tray, x, y)) - 20.0
+                sim.grasp(x, y, max(z, 5.0))
+                sim.release(x + 710 * (1 - 2 * tray), y)
+
+
+def test_a_marker_not_in_its_window_sends_the_search_to_the_whole_frame(camera):
+    geometry = camera.geometry
+    frame = camera.render()
+    covered = frame.rgb.copy()
+    covered[0:70, 0:60] = 175            # marker 0 hidden: not in its window
+    assert detect_expected(Frame(covered, frame.depth_mm, 1.0, 0.0, 0.0, 900.0),
+                           geometry) is None
+    # the camera moved further than the margin: every marker outside its window (tray b's
+    # right-hand ones out of the picture), and the whole frame still finds them
+    shift = int(SEARCH_MARGIN_MM) + 5
+    moved = np.full_like(frame.rgb, 175)
+    moved[:, shift:] = frame.rgb[:, :-shift]
+    moved_frame = Frame(moved, frame.depth_mm, 1.0, 0.0, 0.0, 900.0)
+    assert detect_expected(moved_frame, geometry) is None
+    regions = find_trays(moved_frame, geometry, min_markers=2)
+    assert regions["a"].markers_seen == [0, 1, 2, 3]
+    assert regions["a"].corners_px[0, 0] == pytest.approx(60.0 + shift, abs=1.0)
 
 
 def test_no_markers_at_all(camera):
