@@ -4,8 +4,10 @@ simulated plant) and one camera render, timed.
 The cycle is a collect cycle of the real controller against the in-process devices on the
 event-driven clock (`cellctl.sim.devices.InProcessCell`): HOME, SELECT_TRAY, CAPTURE/FILL,
 PLAN, PICK, PLACE, WEIGH with the frame encoded and decoded, the scales settling, the
-sample stored. A step is one such cycle. Wall-clock medians are the figures
-(`step_ms_median`, `render_ms_median`); the process's CPU time and the load average are
+sample stored. A step is one such cycle. On each timed render the tray markers are found
+twice, in their search windows and in the whole frame (`cellctl.vision.aruco`). Wall-clock
+medians are the figures (`step_ms_median`, `render_ms_median`, `markers_window_ms_median`,
+`markers_whole_ms_median`); the process's CPU time and the load average are
 printed beside them, since on a shared machine the wall clock mostly measures the other
 users."""
 
@@ -31,6 +33,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def measure(food_name: str, steps: int, renders: int, seed: int = 0) -> dict:
     from cellctl.sim.devices.inprocess import InProcessCell
+    from cellctl.vision.aruco import detect_expected, detect_markers
 
     food = load_food(food_name)
     cell = InProcessCell(seed, food, food_name=food.name)
@@ -44,12 +47,18 @@ def measure(food_name: str, steps: int, renders: int, seed: int = 0) -> dict:
             step_cpu.append((time.process_time() - c0) * 1000.0)
             sim_s.append(cell.clock.monotonic() - s0)
         sim = cell.plant.sim
-        render_ms, render_cpu = [], []
+        render_ms, render_cpu, window_ms, whole_ms = [], [], [], []
         for _ in range(renders):
             t0, c0 = time.perf_counter(), time.process_time()
-            sim.render()
+            frame = sim.render()
             render_ms.append((time.perf_counter() - t0) * 1000.0)
             render_cpu.append((time.process_time() - c0) * 1000.0)
+            t0 = time.perf_counter()
+            detect_expected(frame, cell.geometry)
+            window_ms.append((time.perf_counter() - t0) * 1000.0)
+            t0 = time.perf_counter()
+            detect_markers(frame.rgb, cell.geometry.aruco_dictionary)
+            whole_ms.append((time.perf_counter() - t0) * 1000.0)
     finally:
         cell.close()
     return {
@@ -57,6 +66,8 @@ def measure(food_name: str, steps: int, renders: int, seed: int = 0) -> dict:
         "render_ms_median": float(np.median(render_ms)),
         "step_ms_p95": float(np.percentile(step_ms, 95)),
         "render_ms_p95": float(np.percentile(render_ms, 95)),
+        "markers_window_ms_median": float(np.median(window_ms)),
+        "markers_whole_ms_median": float(np.median(whole_ms)),
         "cycles_per_s": float(1000.0 / np.mean(step_ms)),
         "cell_s_per_cycle": float(np.median(sim_s)),
         # CPU time of the process (all threads): what the work costs when cores are shared
@@ -77,6 +88,9 @@ def run(args: argparse.Namespace) -> int:
           f"cycles, {args.food}")
     print(f"camera render: median {figures['render_ms_median']:.2f} ms "
           f"(p95 {figures['render_ms_p95']:.2f} ms) over {args.renders} renders")
+    print(f"tray markers on those renders: median {figures['markers_window_ms_median']:.1f} ms "
+          f"in their search windows, {figures['markers_whole_ms_median']:.1f} ms searching "
+          "the whole frame")
     print(f"CPU time (process): cycle {figures['step_cpu_ms_median']:.1f} ms, render "
           f"{figures['render_cpu_ms_median']:.2f} ms; load average "
           f"{figures['load_average_1min']:.1f} on {os.cpu_count()} cores")

@@ -46,3 +46,4 @@ def test_bench_writes_its_figures(tmp_path):
     assert main(["bench", "sim", "--steps", "5", "--renders", "2", "--json", str(out)]) == 0
     figures = json.loads(out.read_text())
     assert figures["step_ms_median"] > 0 and figures["render_ms_median"] > 0
+    assert figures["markers_window_ms_median"] > 0 and figures["markers_whole_ms_median"] > 0
