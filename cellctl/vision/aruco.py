@@ -6,7 +6,7 @@ known; a homography fitted to them maps the tray's inner corners into the image,
 the region follows the markers even when the camera has moved a little.
 
 Each marker is first looked for in a window around where `cell.toml` puts it
-(`SEARCH_MARGIN_MM` on every side): eight windows of about 160 px square take a third of
+(`SEARCH_MARGIN_MM` on every side): eight windows of about 160 px square take about half
 the whole frame's detection time, and tray location runs on every cycle. When any tray
 marker is not in its window (the camera moved further than the margin, a marker is
 covered or dirty) the whole frame is searched instead, so the windows never lose a marker
