@@ -123,7 +123,11 @@ def detect_expected(frame: Frame, geometry: CellGeometry,
                     margin_mm: float = SEARCH_MARGIN_MM) -> dict[int, np.ndarray] | None:
     """Every tray marker, each found in its own search window (`search_windows`); None
     when any of them is not there (then search the whole frame)."""
-    gray = _gray(frame.rgb)
+    return _detect_expected(_gray(frame.rgb), frame, geometry, margin_mm)
+
+
+def _detect_expected(gray: np.ndarray, frame: Frame, geometry: CellGeometry,
+                     margin_mm: float) -> dict[int, np.ndarray] | None:
     frame_side = max(gray.shape) + 2 * _PAD
     windows = search_windows(frame, geometry, margin_mm)
     found: dict[int, np.ndarray] = {}
@@ -171,9 +175,10 @@ def _region(frame: Frame, geometry: CellGeometry, tray: TrayGeometry,
 def find_trays(frame: Frame, geometry: CellGeometry, min_markers: int = 3) -> dict[str, TrayRegion]:
     """{tray name: TrayRegion} for both trays; raises TrayNotFound naming what was missing.
     Each marker is looked for where it should be first, then in the whole frame."""
-    found = detect_expected(frame, geometry)
+    gray = _gray(frame.rgb)   # once, for the windows and the whole frame alike
+    found = _detect_expected(gray, frame, geometry, SEARCH_MARGIN_MM)
     if found is None:
-        found = detect_markers(frame.rgb, geometry.aruco_dictionary)
+        found = _detect(gray, _detector(geometry.aruco_dictionary))
     return {name: _region(frame, geometry, tray, found, min_markers)
             for name, tray in geometry.trays.items()}
 
