@@ -33,7 +33,13 @@ from models.fcn import (
     patch_height_inputs,
 )
 from models.physics import PhysicsModel
-from models.prior import swept_volume_at, swept_volume_patches
+from models.prior import (
+    SURFACE_FEATURES,
+    surface_features_patches,
+    swept_volume_at,
+    swept_volume_patches,
+    volume_and_surface_at,
+)
 
 RND_DIM = 16
 RND_CLIP = 5.0
@@ -66,7 +72,9 @@ class Scores:
 
 
 SCORE_FIELDS = ("mass", "ee", "ee_oof", "rnd", "prior", "pred_mean", "pred_std")
-N_RAW = 7   # raw columns: mass, ee, ee_oof, rnd, swept volume, correction r, noise q
+# raw columns: mass, ee, ee_oof, rnd, swept volume, correction r, noise q, and the surface
+# features (models.prior.SURFACE_FEATURES)
+N_RAW = 7 + len(SURFACE_FEATURES)
 
 
 class ModelSet:
@@ -158,7 +166,9 @@ class ModelSet:
             extra = np.zeros((len(raw), N_RAW - 4))
             if self.physics is not None:
                 extra[:, 0] = swept_volume_patches(h, self.physics.geo)[0]
-                extra[:, 1:] = self.physics.head_outputs(feat, blocks, centre).double().numpy()
+                extra[:, 1:3] = self.physics.head_outputs(feat, blocks, centre).double().numpy()
+                if self.physics.surface is not None:
+                    extra[:, 3:] = surface_features_patches(h, self.physics.geo)
             parts.append(np.concatenate([raw, extra], 1))
         out = np.concatenate(parts) if parts else np.zeros((0, N_RAW))
         return self._to_units(out)
@@ -204,7 +214,11 @@ class ModelSet:
             out[idx, :len(maps)] = maps[:, rows, cols].T
         if physics:
             assert self.physics is not None
-            out[:, 4] = swept_volume_at(height_img, us, vs, self.physics.geo)[0]
+            if self.physics.surface is None:
+                out[:, 4] = swept_volume_at(height_img, us, vs, self.physics.geo)[0]
+            else:
+                out[:, 4], _, out[:, 7:] = volume_and_surface_at(height_img, us, vs,
+                                                                 self.physics.geo)
         scores = self._to_units(out, physics)
         if not paper:
             scores.ee = scores.ee_oof = scores.rnd = None
@@ -250,7 +264,7 @@ class ModelSet:
                         ee=raw[:, 1] * self.mass_std, ee_oof=raw[:, 2] * self.mass_std,
                         rnd=raw[:, 3].copy())
         if self.physics is not None and physics:
-            pred = self.physics.predictive(raw[:, 4], raw[:, 5], raw[:, 6])
+            pred = self.physics.predictive(raw[:, 4], raw[:, 5], raw[:, 6], raw[:, 7:])
             scores.prior, scores.pred_mean, scores.pred_std = pred.prior, pred.mean, pred.std
         return scores
 

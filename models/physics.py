@@ -13,7 +13,12 @@
 - aleatoric: a heteroscedastic head (`ErrorHead` on the same stem) predicts the relative
   absolute residual |m - prior| / (prior + M0_G) from the patch (out-of-fold residuals),
   shrunk towards one relative level at small N (`noise_weight`), scaled to a standard
-  deviation and calibrated by one factor (>= 1) on the out-of-fold residuals.
+  deviation and calibrated by one factor (>= 1) on the out-of-fold residuals. The level
+  the head scales is one relative noise for the food, or, with `SurfaceNoise` (trained
+  with `surface_noise`), a log-linear function of what the camera sees under the fingers
+  (`models.prior.surface_features_*`: slope, roughness, the floor's share of the insertion
+  depth), a handful of numbers fitted by maximum likelihood where a CNN head has too
+  little data to learn where grasps scatter.
 - epistemic: a jackknife over the k prior fits that each left one fold out: the spread of
   their predictions at the candidate (wide where the volume lies outside what was seen,
   e.g. near the capacity with few full grasps).
@@ -68,6 +73,32 @@ class Predictive:
     epistemic: np.ndarray
 
 
+@dataclass(frozen=True)
+class SurfaceNoise:
+    """The relative noise std of a grasp from its surface features (`SURFACE_FEATURES`):
+    exp(c0 + sum_k c_k z_k), z_k = (f_k - mu_k) / sd_k, each feature first clipped to the
+    range the training grasps covered, so the model never extrapolates a slope or a
+    roughness it has not seen."""
+
+    coef: tuple[float, ...]        # c0, then one per feature
+    mu: tuple[float, ...]
+    sd: tuple[float, ...]
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+
+    def rel_std(self, features: np.ndarray) -> np.ndarray:
+        f = np.clip(np.asarray(features, np.float64), self.lo, self.hi)
+        z = (f - np.asarray(self.mu)) / np.asarray(self.sd)
+        return np.exp(self.coef[0] + z @ np.asarray(self.coef[1:]))
+
+    def to_dict(self) -> dict:
+        return {k: list(getattr(self, k)) for k in ("coef", "mu", "sd", "lo", "hi")}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> SurfaceNoise:
+        return cls(*(tuple(float(v) for v in data[k]) for k in ("coef", "mu", "sd", "lo", "hi")))
+
+
 @dataclass
 class PhysicsModel:
     cfg: NetConfig
@@ -78,6 +109,7 @@ class PhysicsModel:
     noise_scale: float = 0.05     # the noise head's target normalisation (relative |e|)
     calib: float = 1.0            # aleatoric calibration factor
     noise_weight: float = 1.0     # the noise head's say: q_eff = w q + (1 - w)
+    surface: SurfaceNoise | None = None   # None: one relative noise level for the food
     corr: CorrectionHead = field(init=False)
     noise: ErrorHead = field(init=False)
 
@@ -101,10 +133,13 @@ class PhysicsModel:
         self.noise.load_state_dict(state["noise"])
 
     def meta(self) -> dict:
-        return {"geometry": self.geo.to_dict(), "params": self.params.to_dict(),
+        meta = {"geometry": self.geo.to_dict(), "params": self.params.to_dict(),
                 "fold_params": [p.to_dict() for p in self.fold_params], "gate": self.gate,
                 "noise_scale": self.noise_scale, "calib": self.calib,
                 "noise_weight": self.noise_weight}
+        if self.surface is not None:
+            meta["surface_noise"] = self.surface.to_dict()
+        return meta
 
     @classmethod
     def from_meta(cls, cfg: NetConfig, meta: dict) -> PhysicsModel:
@@ -112,7 +147,17 @@ class PhysicsModel:
                    PriorParams.from_dict(meta["params"]),
                    [PriorParams.from_dict(p) for p in meta.get("fold_params", [])],
                    float(meta.get("gate", 0.0)), float(meta.get("noise_scale", 0.05)),
-                   float(meta.get("calib", 1.0)), float(meta.get("noise_weight", 1.0)))
+                   float(meta.get("calib", 1.0)), float(meta.get("noise_weight", 1.0)),
+                   SurfaceNoise.from_dict(meta["surface_noise"]) if "surface_noise" in meta
+                   else None)
+
+    def noise_level(self, surface: np.ndarray | None, n: int) -> np.ndarray:
+        """The relative noise std the noise head scales, per candidate (n of them)."""
+        if self.surface is None:
+            return np.full(n, ABS_TO_STD * self.noise_scale)
+        if surface is None:
+            raise ValueError("this model's noise reads the surface features: pass them")
+        return self.surface.rel_std(surface)
 
     def head_outputs(self, feat: torch.Tensor, blocks: torch.Tensor | None,
                      centre: torch.Tensor | None) -> torch.Tensor:
@@ -125,8 +170,10 @@ class PhysicsModel:
         return torch.cat([self.corr.dense_features(feat, blocks, centre, rows, cols),
                           self.noise.dense_features(feat, blocks, centre, rows, cols)], 1)
 
-    def predictive(self, volume: np.ndarray, r: np.ndarray, q: np.ndarray) -> Predictive:
-        """Per candidate: swept volume (cm3), correction r, noise head output q."""
+    def predictive(self, volume: np.ndarray, r: np.ndarray, q: np.ndarray,
+                   surface: np.ndarray | None = None) -> Predictive:
+        """Per candidate: swept volume (cm3), correction r, noise head output q, and the
+        surface features (N x 3, read only by a model with `SurfaceNoise`)."""
         cap = self.geo.capacity_cm3
         factor = np.exp(self.gate * np.asarray(r, np.float64))
         prior = self.params.predict(volume, cap)
@@ -138,7 +185,7 @@ class PhysicsModel:
         else:
             epi = np.zeros_like(mean)
         q_eff = self.noise_weight * np.maximum(q, 0.0) + (1.0 - self.noise_weight)
-        ale = self.calib * ABS_TO_STD * self.noise_scale * q_eff * (mean + M0_G)
+        ale = self.calib * self.noise_level(surface, len(mean)) * q_eff * (mean + M0_G)
         std = np.sqrt(ale ** 2 + epi ** 2 + FLOOR_G ** 2)
         return Predictive(prior, mean, std, ale, epi)
 

@@ -15,6 +15,15 @@ bulk density times the share the fingers keep) and `cap_scale` are the two learn
 (`PriorParams.fit`, closed form in `bulk` on a grid of `cap_scale` with a log-normal prior
 around the datasheet's 1.0): robust at 20 samples.
 
+What the surface under the fingers looks like (`surface_features_patches` /
+`volume_and_surface_at`, the inputs of the noise model `models.physics.SurfaceNoise`): the
+slope of the footprint's best-fit plane (mm per mm), the RMS of the surface about that
+plane (cm: hole rims, pile edges, ridges) and the share of the insertion depth the tray
+floor takes from the fingers (0 on deep food, 1 where the grasp point is at the floor
+clamp: fingers that scrape the floor) and the share of the footprint, grown by
+`WALL_BAND_MM` on every side, that is a tray wall's rim (the camera sees the rims at the
+tray's depth, `cell.toml` `depth_mm`, far above any food: fingers against a wall).
+
 The footprint is sampled every `STRIDE_PX` pixels, and the same samples are taken on the
 per-patch path (`swept_volume_patches`, a 150 px patch centred at pixel 75) and at
 candidates of a whole image (`swept_volume_at`, edge-replicated as `vision.patches.crop`):
@@ -33,6 +42,9 @@ STRIDE_PX = 3           # footprint sample pitch (px): 1/9 of the pixels keeps t
 SMOOTH = 0.08           # width of the smooth minimum as a share of the capacity
 CAP_PRIOR_SIGMA = 0.3   # log-normal prior of cap_scale around 1 (the datasheet)
 CAP_GRID = np.exp(np.linspace(np.log(0.5), np.log(2.0), 41))
+SURFACE_FEATURES = ("slope", "roughness_cm", "floor_share", "wall_share")
+WALL_BAND_MM = 20.0     # how far beyond the footprint a tray wall counts as close
+WALL_LEVEL = 0.9        # a pixel this high (share of the tray depth) is a wall's rim, not food
 
 
 @dataclass(frozen=True)
@@ -50,6 +62,7 @@ class GripperGeometry:
     grasp_depth_mm: float = 20.0   # insertion below the surface (cell.toml)
     min_grasp_z_mm: float = 3.0    # never lower than this (controller.toml)
     mm_per_px: float = 1.0         # camera scale (cell.toml)
+    tray_depth_mm: float = 145.0   # the trays' wall height (cell.toml [tray] depth_mm)
     prior_scale_footprint: float = 1.0
     prior_scale_hold: float = 1.0
 
@@ -75,6 +88,14 @@ class GripperGeometry:
             return off
         return axis(self.width_mm), axis(self.span_mm)
 
+    def wall_band(self) -> tuple[int, int]:
+        """Half height (rows) and half width (columns), px, of the footprint grown by
+        WALL_BAND_MM: the region `wall_share` reads (inside a 150 px patch)."""
+        s = self.prior_scale_footprint
+        half_y = int(round((self.width_mm * s / 2 + WALL_BAND_MM) / self.mm_per_px))
+        half_x = int(round((self.span_mm * s / 2 + WALL_BAND_MM) / self.mm_per_px))
+        return min(half_y, CENTRE_PX - 1), min(half_x, CENTRE_PX - 1)
+
     def sample_area_mm2(self) -> float:
         dy, dx = self.offsets()
         s = self.prior_scale_footprint
@@ -83,8 +104,12 @@ class GripperGeometry:
 
 def _tip(window: np.ndarray, geo: GripperGeometry) -> np.ndarray:
     """N x 25 heights of the 5 x 5 window -> the controller's insertion height, N."""
-    med = np.median(window, axis=1)
-    return np.maximum(med - geo.grasp_depth_mm, geo.min_grasp_z_mm)
+    return _tip_from(np.median(window, axis=1), geo)
+
+
+def _tip_from(centre: np.ndarray, geo: GripperGeometry) -> np.ndarray:
+    """The grasp point's height (the window's median) -> the insertion height."""
+    return np.maximum(centre - geo.grasp_depth_mm, geo.min_grasp_z_mm)
 
 
 def _volume(foot: np.ndarray, tip: np.ndarray, geo: GripperGeometry) -> np.ndarray:
@@ -107,21 +132,93 @@ def swept_volume_patches(height: np.ndarray, geo: GripperGeometry
     return _volume(foot, tip, geo), tip
 
 
-def swept_volume_at(height_img: np.ndarray, us: np.ndarray, vs: np.ndarray,
-                    geo: GripperGeometry) -> tuple[np.ndarray, np.ndarray]:
-    """The same at integer candidates (us, vs) of an H x W height image, edge-replicated."""
+def _footprint_at(height_img: np.ndarray, us: np.ndarray, vs: np.ndarray,
+                  geo: GripperGeometry, wall: bool = False
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The footprint samples (N x ny x nx), the grasp points' heights (the 5 x 5 median)
+    and, with `wall`, the wall shares, at integer candidates (us, vs) of an H x W height
+    image, edge-replicated as `vision.patches.crop`."""
     h = np.asarray(height_img, np.float32)
     us, vs = np.asarray(us, np.int64), np.asarray(vs, np.int64)
     dy, dx = geo.offsets()
-    pad = int(max(np.abs(dy).max(), np.abs(dx).max(), TIP_RADIUS_PX)) + 1
+    pad = int(max(np.abs(dy).max(), np.abs(dx).max(), TIP_RADIUS_PX,
+                  *(geo.wall_band() if wall else ()))) + 1
     hp = np.pad(h, pad, mode="edge")
     rows = np.clip(vs, -pad, h.shape[0] + pad - 1) + pad
     cols = np.clip(us, -pad, h.shape[1] + pad - 1) + pad
     r = TIP_RADIUS_PX
     win = _blocks(hp, rows - r, cols - r, 2 * r + 1, 2 * r + 1, 1)
-    tip = _tip(win.reshape(len(us), -1), geo)
     foot = _blocks(hp, rows + dy[0], cols + dx[0], len(dy), len(dx), STRIDE_PX)
+    walls = None
+    if wall:
+        # an integral image of the rim mask: every candidate's count in four lookups
+        half_y, half_x = geo.wall_band()
+        cum = np.zeros((hp.shape[0] + 1, hp.shape[1] + 1), np.int64)
+        cum[1:, 1:] = (hp >= WALL_LEVEL * geo.tray_depth_mm).cumsum(0).cumsum(1)
+        r0, r1, c0, c1 = rows - half_y, rows + half_y + 1, cols - half_x, cols + half_x + 1
+        count = cum[r1, c1] - cum[r0, c1] - cum[r1, c0] + cum[r0, c0]
+        walls = count / float((2 * half_y + 1) * (2 * half_x + 1))
+    return foot, np.median(win.reshape(len(us), -1), axis=1), walls
+
+
+def swept_volume_at(height_img: np.ndarray, us: np.ndarray, vs: np.ndarray,
+                    geo: GripperGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """The same at integer candidates (us, vs) of an H x W height image, edge-replicated."""
+    foot, centre, _ = _footprint_at(height_img, us, vs, geo)
+    tip = _tip_from(centre, geo)
     return _volume(foot, tip, geo), tip
+
+
+def volume_and_surface_at(height_img: np.ndarray, us: np.ndarray, vs: np.ndarray,
+                          geo: GripperGeometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Swept volume, tip height and surface features from one read of the footprints (the
+    dense pass of a model with surface noise)."""
+    foot, centre, walls = _footprint_at(height_img, us, vs, geo, wall=True)
+    surface = _surface(foot, centre, walls, geo)   # before _volume overwrites the samples
+    tip = _tip_from(centre, geo)
+    return _volume(foot, tip, geo), tip, surface
+
+
+def _surface(foot: np.ndarray, centre: np.ndarray, walls: np.ndarray, geo: GripperGeometry
+             ) -> np.ndarray:
+    """N x ny x nx footprint heights, N grasp-point heights (the 5 x 5 median) and N wall
+    shares -> N x 4 (SURFACE_FEATURES). The plane is a least-squares fit over the
+    footprint samples; their offsets are centred, so its three coefficients are
+    independent sums, and the
+    residual's sum of squares is the heights' less the plane's (no residual is formed).
+    Heights are taken relative to the grasp point (float32 keeps its precision there) and
+    summed by einsum, not BLAS, whose threads would compete with the planner's own."""
+    dy, dx = geo.offsets()
+    x = ((dx - dx.mean()) * geo.mm_per_px).astype(np.float32)
+    y = ((dy - dy.mean()) * geo.mm_per_px).astype(np.float32)
+    n_s = len(y) * len(x)
+    centre = np.asarray(centre, np.float32)
+    f = np.asarray(foot, np.float32) - centre[:, None, None]
+    level = np.einsum("nij->n", f).astype(np.float64) / n_s
+    gx = np.einsum("nij,j->n", f, x).astype(np.float64) / (len(y) * float(x @ x))
+    gy = np.einsum("nij,i->n", f, y).astype(np.float64) / (len(x) * float(y @ y))
+    sq = np.einsum("nij,nij->n", f, f).astype(np.float64)
+    resid2 = sq - n_s * level ** 2 - len(y) * float(x @ x) * gx ** 2 \
+        - len(x) * float(y @ y) * gy ** 2
+    rough_cm = np.sqrt(np.maximum(resid2, 0.0) / n_s) / 10.0
+    unclamped = centre.astype(np.float64) - geo.grasp_depth_mm
+    floor = np.clip((geo.min_grasp_z_mm - unclamped) / max(geo.grasp_depth_mm, 1e-9), 0.0, 1.0)
+    return np.stack([np.hypot(gx, gy), rough_cm, floor, np.asarray(walls, np.float64)],
+                    axis=1)
+
+
+def surface_features_patches(height: np.ndarray, geo: GripperGeometry) -> np.ndarray:
+    """N x 150 x 150 absolute heights (mm) -> N x 4 surface features (SURFACE_FEATURES)."""
+    h = np.asarray(height, np.float32)
+    r = TIP_RADIUS_PX
+    win = h[:, CENTRE_PX - r:CENTRE_PX + r + 1, CENTRE_PX - r:CENTRE_PX + r + 1]
+    dy, dx = geo.offsets()
+    foot = h[:, CENTRE_PX + dy[:, None], CENTRE_PX + dx[None, :]]
+    half_y, half_x = geo.wall_band()
+    band = h[:, CENTRE_PX - half_y:CENTRE_PX + half_y + 1,
+             CENTRE_PX - half_x:CENTRE_PX + half_x + 1]
+    walls = (band >= WALL_LEVEL * geo.tray_depth_mm).mean(axis=(1, 2))
+    return _surface(foot, np.median(win.reshape(len(h), -1), axis=1), walls, geo)
 
 
 def _blocks(img: np.ndarray, r0: np.ndarray, c0: np.ndarray, ny: int, nx: int,

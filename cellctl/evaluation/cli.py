@@ -63,6 +63,8 @@ def command_line(args: argparse.Namespace) -> str:
         parts.append(f"--tolerance-pct {args.tolerance_pct:g}")
     if args.prior_scale != "1.0":
         parts.append(f"--prior-scale {args.prior_scale}")
+    if args.surface_noise:
+        parts.append("--surface-noise")
     if args.json is not None:
         parts.append(f"--json {args.json}")
     return " ".join(parts)
@@ -107,6 +109,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--prior-scale", default="1.0",
                         help="the prior's gripper geometry deliberately off: footprint[,hold] "
                              "scale, e.g. 1.25 (the plant stays the same; default 1.0)")
+    parser.add_argument("--surface-noise", action="store_true",
+                        help="train the prior + correction model with its noise level from "
+                             "the surface under the fingers (`cellctl train --surface-noise`; "
+                             "use a workdir of its own)")
     parser.add_argument("--no-ci", action="store_true", help="print rates without intervals")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -120,6 +126,9 @@ def run(args: argparse.Namespace) -> int:
         from cellctl.training.calibration import parse_scale
 
         prior = parse_scale(args.prior_scale)
+        train_options: dict = {"prior_scale": prior} if prior != 1.0 else {}
+        if args.surface_noise:
+            train_options["surface_noise"] = True
         cfg = EvalConfig(foods=args.food, sizes=args.sizes, methods=args.methods,
                          attempts=args.attempts, seeds=args.seeds, first_seed=args.first_seed,
                          collect_n=args.collect, train_n=args.train_pool, targets=args.targets,
@@ -127,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
                          switch_below_g=args.switch_below_g, subsets=args.subsets,
                          collect_policy=args.collect_policy, tolerance_pct=args.tolerance_pct,
                          jobs=args.jobs,
-                         train_options={"prior_scale": prior} if prior != 1.0 else {})
+                         train_options=train_options)
     except ValueError as exc:
         log.error("cannot evaluate: %s", exc)
         return 2

@@ -37,7 +37,7 @@ def given_geometry(bundle) -> tuple[float, float] | None:
 
 
 def _bundle_ok(bundle_dir: Path, size: int, net: dict | None = None,
-               prior_scale: object = 1.0) -> bool:
+               prior_scale: object = 1.0, surface_noise: bool = False) -> bool:
     """A bundle there, loadable, trained on `size` samples with the networks asked for (a
     bundle of an older network, e.g. centre-relative heights, is retrained, not reused)."""
     from models.bundle import BundleError, load_bundle
@@ -65,6 +65,10 @@ def _bundle_ok(bundle_dir: Path, size: int, net: dict | None = None,
         log.info("retraining: the bundle in %s has no prior + correction model of this "
                  "geometry", bundle_dir)
         return False
+    if (physics.surface is not None) != bool(surface_noise):
+        log.info("retraining: the bundle in %s has %s surface noise model", bundle_dir,
+                 "a" if physics.surface is not None else "no")
+        return False
     return int(bundle.meta.get("sizes", {}).get("samples", -1)) == size
 
 
@@ -79,7 +83,8 @@ def ensure_bundle(db: Path, food: str, size: int, out_dir: Path, seed: int,
     out_dir = Path(out_dir)
     options = dict(options or {})
     net = options.get("net", TrainConfig().net)
-    if _bundle_ok(out_dir, size, net.to_dict(), options.get("prior_scale", 1.0)):
+    if _bundle_ok(out_dir, size, net.to_dict(), options.get("prior_scale", 1.0),
+                  bool(options.get("surface_noise", False))):
         return out_dir
     from cellctl.data.store import SampleStore
     from cellctl.training.bundle import write_bundle

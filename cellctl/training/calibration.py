@@ -51,6 +51,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--prior-scale", default="1.0",
                         help="the prior's footprint[,hold] scale: a deliberately wrong "
                              "gripper geometry (e.g. 1.25 or 0.75,1.25)")
+    parser.add_argument("--surface-noise", action="store_true",
+                        help="train with the surface noise model (`cellctl train "
+                             "--surface-noise`; without --bundles)")
     parser.add_argument("--plot", default=None, help="reliability plot PNG to write")
     parser.add_argument("--json", default=None, help="write the figures here")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -109,7 +112,8 @@ def later_row(n: int, s, mass: np.ndarray, train_mean: float | np.ndarray,
 
 
 def measure(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray, sizes: list[int],
-            later: int, seed: int, prior_scale: float | tuple[float, float]) -> list[dict]:
+            later: int, seed: int, prior_scale: float | tuple[float, float],
+            surface_noise: bool = False) -> list[dict]:
     rows = []
     for n in sizes:
         if n + 10 > len(mass):
@@ -118,7 +122,8 @@ def measure(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray, sizes: list[i
         held = slice(n, min(len(mass), n + later))
         t0 = time.perf_counter()
         res = train_models(rgb[:n], height[:n], mass[:n],
-                           TrainConfig(seed=seed, prior_scale=prior_scale, progress=False))
+                           TrainConfig(seed=seed, prior_scale=prior_scale, progress=False,
+                                       surface_noise=surface_noise))
         train_s = time.perf_counter() - t0
         physics = res.models.physics
         row = later_row(n, res.models.patch_scores(rgb[held], height[held]), mass[held],
@@ -207,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
         if args.bundles:
             rows = measure_bundles(stores, [Path(b) for b in args.bundles], sizes, args.later)
         else:
-            rows = measure(*stores[0], sizes, args.later, args.seed, scale)
+            rows = measure(*stores[0], sizes, args.later, args.seed, scale, args.surface_noise)
     except (ValueError, KeyError, OSError) as exc:
         print(f"cellctl calibration: {exc}", file=sys.stderr)
         return 2

@@ -36,6 +36,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--prior-scale", default="1.0",
                         help="the prior's footprint[,hold] scale: a deliberately wrong "
                              "gripper geometry for the robustness evaluation (default 1.0)")
+    parser.add_argument("--surface-noise", action="store_true",
+                        help="the prior + correction model's noise level from the surface "
+                             "under the fingers (slope, roughness, floor), not one per food")
     parser.add_argument("--size", type=int, default=None, help="number of samples (default all)")
     parser.add_argument("--subset-seed", type=int, default=None,
                         help="draw --size samples at random with this seed (default: the first)")
@@ -79,6 +82,7 @@ def _run(args: argparse.Namespace) -> int:
     cfg = TrainConfig(seed=args.seed, k_folds=args.folds,
                       net=site_net_config(height_mode=args.height_mode),
                       prior_scale=parse_scale(args.prior_scale), food_profile=profile,
+                      surface_noise=args.surface_noise,
                       progress=not args.no_progress and sys.stderr.isatty())
     result = train_models(data.rgb, data.height, data.mass, cfg, later=later)
     path = write_bundle(args.out, result, food, data.mass, data.dataset_hash, data.ids,

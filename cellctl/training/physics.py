@@ -12,7 +12,11 @@
    standard error (`shrunk_gate`; 0 = prior only: a correction that has not shown that it
    helps on grasps it was not fitted to stays off).
 3. The noise head on the relative absolute out-of-fold residuals of the prior, shrunk
-   towards one relative noise level at small N, then one calibration factor.
+   towards one relative noise level at small N, then one calibration factor. With
+   `surface_noise`, that level is itself a function of the surface under the fingers
+   (`fit_surface_noise`: slope, roughness and the floor's share of the insertion depth, a
+   log-linear std fitted by maximum a posteriori on the same residuals), and the head
+   learns what is left.
 """
 
 from __future__ import annotations
@@ -25,8 +29,20 @@ import torch
 
 from cellctl.training.fit import Curve, FitOptions, fit
 from models.fcn import NetConfig
-from models.physics import ABS_TO_STD, FLOOR_G, M0_G, PhysicsModel, softplus_inverse
-from models.prior import GripperGeometry, PriorParams, swept_volume_patches
+from models.physics import (
+    ABS_TO_STD,
+    FLOOR_G,
+    M0_G,
+    PhysicsModel,
+    SurfaceNoise,
+    softplus_inverse,
+)
+from models.prior import (
+    GripperGeometry,
+    PriorParams,
+    surface_features_patches,
+    swept_volume_patches,
+)
 
 log = logging.getLogger("training")
 
@@ -38,6 +54,9 @@ GATE_N0 = 10         # validation samples at which the correction's gate is halv
 GEOMETRY_GRID = tuple(float(v) for v in np.exp(np.linspace(np.log(0.7), np.log(1 / 0.7), 9)))
 assert 1.0 in GEOMETRY_GRID
 GEOMETRY_SIGMA = 0.15
+# prior std of each standardised surface feature's coefficient in the log noise: one
+# standard deviation of a feature changes the noise by e^0.3 = 1.35 x before the data speak
+SURFACE_PRIOR_SIGMA = 0.3
 
 
 def geometry_from_config(prior_scale: float | tuple[float, float] = 1.0,
@@ -63,6 +82,8 @@ def geometry_from_config(prior_scale: float | tuple[float, float] = 1.0,
     return GripperGeometry(**fields, grasp_depth_mm=net.grasp_depth_mm,
                            min_grasp_z_mm=net.min_grasp_z_mm,
                            mm_per_px=float(getattr(cell, "mm_per_px", 1.0)),
+                           tray_depth_mm=float(getattr(getattr(cell, "tray", None),
+                                                       "depth_mm", 145.0)),
                            prior_scale_footprint=float(scale[0]),
                            prior_scale_hold=float(scale[1]))
 
@@ -118,6 +139,34 @@ def shrunk_gate(prior: np.ndarray, r: np.ndarray, mass: np.ndarray, noise_var: f
     return float(np.clip(g * max(0.0, 1.0 - se2 / g ** 2) * trust, 0.0, 1.0))
 
 
+def fit_surface_noise(features: np.ndarray, rel: np.ndarray,
+                      sigma: float = SURFACE_PRIOR_SIGMA) -> SurfaceNoise:
+    """The relative noise std as exp(c0 + z c) of the standardised surface features z, from
+    signed relative residuals rel ~ N(0, std^2): maximum a posteriori with a normal prior of
+    std `sigma` on every coefficient but c0. The negative log posterior is convex in c, so
+    Newton's method from the constant-noise start converges in a few steps; written here
+    because four parameters do not justify a SciPy dependency."""
+    f = np.asarray(features, np.float64)
+    e2 = np.maximum(np.asarray(rel, np.float64) ** 2, 1e-10)
+    mu, sd = f.mean(axis=0), f.std(axis=0)
+    sd = np.where(sd > 1e-9, sd, 1.0)               # a constant feature: z = 0, c stays 0
+    a = np.hstack([np.ones((len(f), 1)), (f - mu) / sd])
+    penalty = np.diag([0.0] + [1.0 / sigma ** 2] * f.shape[1])
+    c = np.zeros(a.shape[1])
+    c[0] = 0.5 * np.log(e2.mean())
+    for _ in range(50):
+        w = e2 * np.exp(-2.0 * (a @ c))              # e^2 / std^2
+        grad = a.T @ (1.0 - w) + penalty @ c
+        hess = 2.0 * (a.T * w) @ a + penalty
+        step = np.linalg.solve(hess + 1e-9 * np.eye(len(c)), grad)
+        c -= step
+        if np.abs(step).max() < 1e-9:
+            break
+    return SurfaceNoise(tuple(float(v) for v in c), tuple(float(v) for v in mu),
+                        tuple(float(v) for v in sd), tuple(float(v) for v in f.min(axis=0)),
+                        tuple(float(v) for v in f.max(axis=0)))
+
+
 def fold_split(n: int, k: int, rng: np.random.Generator) -> list[np.ndarray]:
     return np.array_split(rng.permutation(n), k)
 
@@ -125,9 +174,10 @@ def fold_split(n: int, k: int, rng: np.random.Generator) -> list[np.ndarray]:
 def train_physics(cfg: NetConfig, geo: GripperGeometry, height: np.ndarray, mass: np.ndarray,
                   feats: torch.Tensor, blocks: torch.Tensor | None, centre: torch.Tensor | None,
                   tr: np.ndarray, va: np.ndarray, k_folds: int, opts: FitOptions,
-                  rng: np.random.Generator, progress: bool) -> tuple[PhysicsModel, list[Curve],
-                                                                     dict]:
-    """feats: 4 flips x N x C x 4 x 4 of the frozen mass stem (blocks likewise)."""
+                  rng: np.random.Generator, progress: bool, surface_noise: bool = False
+                  ) -> tuple[PhysicsModel, list[Curve], dict]:
+    """feats: 4 flips x N x C x 4 x 4 of the frozen mass stem (blocks likewise).
+    surface_noise: the noise level from the surface features (`fit_surface_noise`)."""
     mass = np.asarray(mass, np.float64)
     n = len(mass)
     given = geo
@@ -176,9 +226,16 @@ def train_physics(cfg: NetConfig, geo: GripperGeometry, height: np.ndarray, mass
     # the noise head: relative |residual| of the out-of-fold prior (honest: no sample's own
     # residual comes from a fit that saw it; the correction's gain is not counted, which
     # errs on the wide side)
-    rel = np.abs(mass - prior_oof) / (prior_oof + M0_G)
+    signed = (mass - prior_oof) / (prior_oof + M0_G)
+    rel = np.abs(signed)
     model.noise_scale = float(max(rel.mean(), 1e-3))
-    noise_target = torch.from_numpy((rel / model.noise_scale).astype(np.float32))
+    surface = None
+    level = np.full(n, model.noise_scale)      # the head's target is |e| over this level
+    if surface_noise:
+        surface = surface_features_patches(height, geo)
+        model.surface = fit_surface_noise(surface, signed)
+        level = np.maximum(model.surface.rel_std(surface) / ABS_TO_STD, 1e-3)
+    noise_target = torch.from_numpy((rel / level).astype(np.float32))
     with torch.no_grad():
         model.noise.head.out.weight.mul_(0.1)
         model.noise.head.out.bias.fill_(softplus_inverse(1.0))
@@ -202,7 +259,7 @@ def train_physics(cfg: NetConfig, geo: GripperGeometry, height: np.ndarray, mass
     model.calib = 1.0
     zero = np.zeros(n)
     for _ in range(5):
-        pred = model.predictive(volume, zero, q)
+        pred = model.predictive(volume, zero, q, surface)
         ale = np.maximum(pred.aleatoric, 1e-9)
         need = (mass - prior_oof) ** 2 - pred.epistemic ** 2 - FLOOR_G ** 2
         model.calib = float(np.clip(np.sqrt(max(np.mean(need) / np.mean(ale ** 2), 1e-4))
@@ -215,6 +272,8 @@ def train_physics(cfg: NetConfig, geo: GripperGeometry, height: np.ndarray, mass
                "geometry_given": [given.prior_scale_footprint, given.prior_scale_hold],
                "geometry_fitted": [geo.prior_scale_footprint, geo.prior_scale_hold],
                "abs_to_std": ABS_TO_STD}
+    if model.surface is not None:
+        metrics["surface_noise_coef"] = list(model.surface.coef)
     log.info("prior + correction: bulk %.3f g/cm3, capacity x %.2f, gate %.2f, out-of-fold "
              "prior MAE %.2f g", params.bulk, params.cap_scale, model.gate,
              metrics["prior_oof_mae_g"])

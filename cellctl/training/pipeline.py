@@ -84,6 +84,9 @@ class TrainConfig:
     # the prior's geometry deliberately off (footprint, hold height), e.g. 1.25 or
     # (0.75, 1.25): the robustness evaluation; the plant is unchanged
     prior_scale: float | tuple[float, float] = 1.0
+    # the noise level of the prior + correction model from the surface under the fingers
+    # (slope, roughness, floor), not one level per food (models.physics.SurfaceNoise)
+    surface_noise: bool = False
     # the food profile the samples were collected with (a .toml path or its text), kept in
     # the bundle so that a food outside the built-ins can be used again from the bundle alone
     food_profile: str = ""
@@ -288,7 +291,7 @@ def train_models(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray,
         geo = geometry_from_config(cfg.prior_scale, cfg.net)
         models.physics, physics_curves, physics_metrics = train_physics(
             cfg.net, geo, height, mass, feats, blocks, centre, tr, va, cfg.k_folds,
-            cfg.physics_fit, rng, cfg.progress)
+            cfg.physics_fit, rng, cfg.progress, cfg.surface_noise)
         curves += physics_curves
     models.eval()
 

@@ -69,7 +69,7 @@ def test_a_bundle_without_the_prior_model_or_of_another_geometry_is_retrained(tm
     from models.bundle import save_bundle
     from models.estimator import ModelSet
     from models.fcn import NetConfig
-    from models.physics import PhysicsModel
+    from models.physics import PhysicsModel, SurfaceNoise
     from models.prior import GripperGeometry, PriorParams
 
     norm = InputNorm(height_std=8.0)
@@ -94,3 +94,10 @@ def test_a_bundle_without_the_prior_model_or_of_another_geometry_is_retrained(tm
     # resumed table never mixes two trainers' bundles
     save_bundle(tmp_path / "older", ms, {k: v for k, v in fitted.items() if k != "trainer"})
     assert not _bundle_ok(tmp_path / "older", 50)
+    # the noise model asked for (--surface-noise) and the one in the bundle must agree
+    assert not _bundle_ok(tmp_path / "fitted", 50, surface_noise=True)
+    ms.physics.surface = SurfaceNoise((-3.0, 0.1, 0.1, 0.1, 0.1), (0.0,) * 4, (1.0,) * 4,
+                                      (0.0,) * 4, (1.0,) * 4)
+    save_bundle(tmp_path / "surface", ms, fitted)
+    assert _bundle_ok(tmp_path / "surface", 50, surface_noise=True)
+    assert not _bundle_ok(tmp_path / "surface", 50)

@@ -16,8 +16,10 @@ from models.prior import (
     GripperGeometry,
     PriorParams,
     smin,
+    surface_features_patches,
     swept_volume_at,
     swept_volume_patches,
+    volume_and_surface_at,
 )
 
 
@@ -42,6 +44,45 @@ def test_volume_at_candidates_equals_the_patch_computation(scene):
         np.testing.assert_array_equal(tip_img, tip_patch)
         np.testing.assert_allclose(v_img, v_patch, rtol=0, atol=1e-9)
         assert np.std(v_img) > 1.0
+
+
+def test_surface_features_at_candidates_equal_the_patch_computation(scene):
+    _, height = scene
+    rng = np.random.default_rng(3)
+    us = np.concatenate([rng.integers(100, 1300, 200), [0, 3, 1439, 700]])
+    vs = np.concatenate([rng.integers(100, 420, 200), [0, 519, 2, 517]])
+    for geo in (GripperGeometry(), GripperGeometry(prior_scale_footprint=0.8)):
+        v_img, tip_img, f_img = volume_and_surface_at(height, us, vs, geo)
+        v_alone, tip_alone = swept_volume_at(height, us, vs, geo)
+        np.testing.assert_array_equal(v_img, v_alone)
+        np.testing.assert_array_equal(tip_img, tip_alone)
+        patches = np.stack([crop(height, u, v) for u, v in zip(us, vs, strict=True)])
+        np.testing.assert_allclose(f_img, surface_features_patches(patches, geo), rtol=0,
+                                   atol=1e-4)   # float32 sums: 1e-4 cm is a micron
+        assert np.all(np.std(f_img[:, :3], axis=0) > 0)   # slope, roughness, floor vary
+        assert np.all((f_img[:, 3] >= 0) & (f_img[:, 3] <= 1))
+
+
+def test_surface_features_read_slope_roughness_and_the_floor():
+    geo = GripperGeometry(grasp_depth_mm=20.0, min_grasp_z_mm=3.0)
+    x = np.arange(150, dtype=np.float32)
+    plane = np.broadcast_to(40.0 + 0.5 * x[None, :], (150, 150)).copy()   # 0.5 mm per mm
+    f = surface_features_patches(plane[None], geo)[0]
+    assert f[0] == pytest.approx(0.5, rel=1e-6) and f[1] == pytest.approx(0.0, abs=1e-5)
+    assert f[2] == 0.0                                  # 77.5 mm of food: deep
+    ridges = plane.copy()
+    ridges[::6, :] += 30.0                              # rows of ridges on the slope
+    assert surface_features_patches(ridges[None], geo)[0, 1] > 0.5    # cm RMS
+    for centre, share in ((23.0, 0.0), (13.0, 0.5), (3.0, 1.0), (0.0, 1.0)):
+        flat = np.full((1, 150, 150), centre, np.float32)
+        assert surface_features_patches(flat, geo)[0, 2] == pytest.approx(share)
+    # a tray wall's rim (at the tray's depth) 10 mm beyond the footprint's left edge: part
+    # of the band around the footprint; 30 mm beyond it: outside the band
+    near, far = plane.copy(), plane.copy()
+    near[:, :75 - 35 - 10] = geo.tray_depth_mm
+    far[:, :75 - 35 - 30] = geo.tray_depth_mm
+    walls = surface_features_patches(np.stack([plane, near, far]), geo)[:, 3]
+    assert walls[0] == 0.0 and walls[2] == 0.0 and 0.05 < walls[1] < 0.2
 
 
 def test_the_tip_is_the_controllers_insertion_height(scene):

@@ -259,3 +259,46 @@ def test_the_correction_gate_opens_only_on_evidence():
     assert shrunk_gate(prior[:4], r[:4], helps[:4], 1.0) < 0.3   # 4 grasps prove little
     assert shrunk_gate(prior, r, useless, 1.0) < 0.2
     assert shrunk_gate(prior, np.zeros(40), helps, 1.0) == 0.0
+
+
+def test_the_surface_noise_fit_recovers_where_grasps_scatter():
+    from cellctl.training.physics import fit_surface_noise
+
+    rng = np.random.default_rng(5)
+    n = 400
+    feats = np.stack([rng.uniform(0, 1, n), rng.uniform(0, 2, n), rng.uniform(0, 1, n)], 1)
+    true_std = 0.02 * np.exp(1.2 * feats[:, 0] + 0.0 * feats[:, 1] + 0.8 * feats[:, 2])
+    rel = true_std * rng.standard_normal(n)
+    model = fit_surface_noise(feats, rel)
+    got = model.rel_std(feats)
+    assert np.corrcoef(np.log(got), np.log(true_std))[0, 1] > 0.9
+    assert np.median(got / true_std) == pytest.approx(1.0, abs=0.15)
+    # the prior keeps a feature without a say near zero, and nothing is extrapolated
+    assert abs(model.coef[2]) < 0.15 < model.coef[1]
+    far = model.rel_std(np.array([[50.0, 0.0, 1.0]]))
+    assert far[0] == pytest.approx(model.rel_std(np.array([[feats[:, 0].max(), 0.0, 1.0]]))[0])
+    # constant noise and a constant feature: the constant-noise model
+    flat = fit_surface_noise(np.c_[feats[:, :2], np.zeros(n)], 0.03 * rng.standard_normal(n))
+    assert np.ptp(flat.rel_std(feats)) < 0.01 and flat.coef[3] == 0.0
+
+
+def test_a_bundle_with_surface_noise_round_trips(tmp_path, data):
+    from cellctl.training.bundle import write_bundle
+    from models.bundle import load_bundle
+    from models.prior import SURFACE_FEATURES
+
+    rgb, h, m = data
+    cfg = tiny_config()
+    cfg.surface_noise = True
+    result = train_models(rgb[:40], h[:40], m[:40], cfg)
+    assert result.models.physics.surface is not None
+    assert len(result.metrics["physics"]["surface_noise_coef"]) == 1 + len(SURFACE_FEATURES)
+    out = write_bundle(tmp_path / "b", result, "coffee", m[:40], "0" * 16, list(range(40)), 0)
+    loaded = load_bundle(out).models
+    assert loaded.physics.surface == result.models.physics.surface
+    a = result.models.patch_scores(rgb[40:60], h[40:60])
+    b = loaded.patch_scores(rgb[40:60], h[40:60])
+    np.testing.assert_array_equal(a.pred_std, b.pred_std)
+    plain = train_models(rgb[:40], h[:40], m[:40], tiny_config())
+    assert plain.models.physics.surface is None and "surface_noise" not in \
+        plain.models.physics.meta()
