@@ -16,9 +16,10 @@
   deviation and calibrated by one factor (>= 1) on the out-of-fold residuals. The level
   the head scales is one relative noise for the food, or, with `SurfaceNoise` (trained
   with `surface_noise`), a log-linear function of what the camera sees under the fingers
-  (`models.prior.surface_features_*`: slope, roughness, the floor's share of the insertion
-  depth), a handful of numbers fitted by maximum likelihood where a CNN head has too
-  little data to learn where grasps scatter.
+  (`models.prior.surface_features_patches` / `volume_and_surface_at`: slope, roughness,
+  the floor's share of the insertion depth, the tray walls' share around the footprint), a
+  handful of numbers fitted by maximum a posteriori where a CNN head has too little data
+  to learn where grasps scatter.
 - epistemic: a jackknife over the k prior fits that each left one fold out: the spread of
   their predictions at the candidate (wide where the volume lies outside what was seen,
   e.g. near the capacity with few full grasps).

@@ -14,9 +14,9 @@
 3. The noise head on the relative absolute out-of-fold residuals of the prior, shrunk
    towards one relative noise level at small N, then one calibration factor. With
    `surface_noise`, that level is itself a function of the surface under the fingers
-   (`fit_surface_noise`: slope, roughness and the floor's share of the insertion depth, a
-   log-linear std fitted by maximum a posteriori on the same residuals), and the head
-   learns what is left.
+   (`fit_surface_noise`: slope, roughness, the floor's share of the insertion depth and
+   the tray walls' share around the footprint, a log-linear std fitted by maximum a
+   posteriori on the same residuals), and the head learns what is left.
 """
 
 from __future__ import annotations
