@@ -20,6 +20,7 @@ each window so that it stays the whole frame's in pixels.
 from __future__ import annotations
 
 import functools
+import logging
 from dataclasses import dataclass, field
 
 import cv2
@@ -27,6 +28,9 @@ import numpy as np
 
 from cellctl.controller.config import CellGeometry, TrayGeometry
 from cellctl.vision.frames import Frame
+
+log = logging.getLogger("controller.vision")
+_missed_windows: set[int] = set()   # markers already reported outside their windows
 
 
 class TrayNotFound(ValueError):
@@ -123,11 +127,13 @@ def detect_expected(frame: Frame, geometry: CellGeometry,
                     margin_mm: float = SEARCH_MARGIN_MM) -> dict[int, np.ndarray] | None:
     """Every tray marker, each found in its own search window (`search_windows`); None
     when any of them is not there (then search the whole frame)."""
-    return _detect_expected(_gray(frame.rgb), frame, geometry, margin_mm)
+    return _detect_expected(_gray(frame.rgb), frame, geometry, margin_mm)[0]
 
 
 def _detect_expected(gray: np.ndarray, frame: Frame, geometry: CellGeometry,
-                     margin_mm: float) -> dict[int, np.ndarray] | None:
+                     margin_mm: float) -> tuple[dict[int, np.ndarray] | None, int | None]:
+    """Every tray marker found in its window, or (None, the first marker id that was not
+    there; None when a window lies outside the frame)."""
     frame_side = max(gray.shape) + 2 * _PAD
     windows = search_windows(frame, geometry, margin_mm)
     found: dict[int, np.ndarray] = {}
@@ -135,15 +141,15 @@ def _detect_expected(gray: np.ndarray, frame: Frame, geometry: CellGeometry,
         for marker_id in tray.marker_ids:
             window = windows.get(marker_id)
             if window is None:
-                return None
+                return None, marker_id
             u0, v0, u1, v1 = window
             side = max(u1 - u0, v1 - v0) + 2 * _PAD
             seen = _detect(gray[v0:v1, u0:u1],
                            _detector(geometry.aruco_dictionary, side, frame_side))
             if marker_id not in seen:
-                return None
+                return None, marker_id
             found[marker_id] = seen[marker_id] + np.array([u0, v0], np.float64)
-    return found
+    return found, None
 
 
 def _region(frame: Frame, geometry: CellGeometry, tray: TrayGeometry,
@@ -176,9 +182,16 @@ def find_trays(frame: Frame, geometry: CellGeometry, min_markers: int = 3) -> di
     """{tray name: TrayRegion} for both trays; raises TrayNotFound naming what was missing.
     Each marker is looked for where it should be first, then in the whole frame."""
     gray = _gray(frame.rgb)   # once, for the windows and the whole frame alike
-    found = _detect_expected(gray, frame, geometry, SEARCH_MARGIN_MM)
+    found, missed = _detect_expected(gray, frame, geometry, SEARCH_MARGIN_MM)
     if found is None:
         found = _detect(gray, _detector(geometry.aruco_dictionary))
+        if missed is not None and missed in found and missed not in _missed_windows:
+            # seen, but not where cell.toml puts it: every cycle pays the whole-frame
+            # search until the configuration matches the cell again (said once per marker)
+            _missed_windows.add(missed)
+            log.warning("ArUco marker %d is more than %.0f mm from where cell.toml puts it: "
+                        "the trays are found by searching the whole frame (slower); if the "
+                        "camera or a tray moved, update cell.toml", missed, SEARCH_MARGIN_MM)
     return {name: _region(frame, geometry, tray, found, min_markers)
             for name, tray in geometry.trays.items()}
 

@@ -98,7 +98,11 @@ def test_markers_found_in_their_windows_have_the_whole_frame_corners():
                 sim.release(x + 710 * (1 - 2 * tray), y)
 
 
-def test_a_marker_not_in_its_window_sends_the_search_to_the_whole_frame(camera):
+def test_a_marker_not_in_its_window_sends_the_search_to_the_whole_frame(camera, caplog,
+                                                                        monkeypatch):
+    from cellctl.vision import aruco
+
+    monkeypatch.setattr(aruco, "_missed_windows", set())
     geometry = camera.geometry
     frame = camera.render()
     covered = frame.rgb.copy()
@@ -112,9 +116,14 @@ def test_a_marker_not_in_its_window_sends_the_search_to_the_whole_frame(camera):
     moved[:, shift:] = frame.rgb[:, :-shift]
     moved_frame = Frame(moved, frame.depth_mm, 1.0, 0.0, 0.0, 900.0)
     assert detect_expected(moved_frame, geometry) is None
-    regions = find_trays(moved_frame, geometry, min_markers=2)
+    with caplog.at_level("WARNING", logger="controller.vision"):
+        regions = find_trays(moved_frame, geometry, min_markers=2)
+        find_trays(moved_frame, geometry, min_markers=2)
     assert regions["a"].markers_seen == [0, 1, 2, 3]
     assert regions["a"].corners_px[0, 0] == pytest.approx(60.0 + shift, abs=1.0)
+    # the line engineer is told once that cell.toml no longer matches the cell
+    said = [r.getMessage() for r in caplog.records if "update cell.toml" in r.getMessage()]
+    assert len(said) == 1 and "ArUco marker 0 is more than 60 mm" in said[0]
 
 
 def test_no_markers_at_all(camera):
