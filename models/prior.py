@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import cv2
 import numpy as np
 
 CENTRE_PX = 75          # a patch's centre pixel (vision.patches.crop, models.fcn)
@@ -153,8 +154,8 @@ def _footprint_at(height_img: np.ndarray, us: np.ndarray, vs: np.ndarray,
     if wall:
         # an integral image of the rim mask: every candidate's count in four lookups
         half_y, half_x = geo.wall_band()
-        cum = np.zeros((hp.shape[0] + 1, hp.shape[1] + 1), np.int64)
-        cum[1:, 1:] = (hp >= WALL_LEVEL * geo.tray_depth_mm).cumsum(0).cumsum(1)
+        rims = (hp >= WALL_LEVEL * geo.tray_depth_mm).astype(np.uint8)
+        cum = cv2.integral(rims, sdepth=cv2.CV_32S)      # (H + 1) x (W + 1), exact counts
         r0, r1, c0, c1 = rows - half_y, rows + half_y + 1, cols - half_x, cols + half_x + 1
         count = cum[r1, c1] - cum[r0, c1] - cum[r1, c0] + cum[r0, c0]
         walls = count / float((2 * half_y + 1) * (2 * half_x + 1))
