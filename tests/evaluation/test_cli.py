@@ -101,3 +101,28 @@ def test_a_bundle_without_the_prior_model_or_of_another_geometry_is_retrained(tm
     save_bundle(tmp_path / "surface", ms, fitted)
     assert _bundle_ok(tmp_path / "surface", 50, surface_noise=True)
     assert not _bundle_ok(tmp_path / "surface", 50)
+
+
+def test_surface_noise_reaches_the_training_options(monkeypatch) -> None:
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    class Capture:
+        def __init__(self, cfg) -> None:
+            seen["cfg"] = cfg
+
+        def run(self):
+            raise Stop
+
+    monkeypatch.setattr(cli, "Evaluation", Capture)
+    args = _parse(["--food", "coffee", "--surface-noise", "--prior-scale", "1.25",
+                   "--no-progress"])
+    assert "--prior-scale 1.25 --surface-noise" in cli.command_line(args)
+    with pytest.raises(Stop):
+        cli.run(args)
+    assert seen["cfg"].train_options == {"prior_scale": 1.25, "surface_noise": True}
+    with pytest.raises(Stop):
+        cli.run(_parse(["--food", "coffee", "--no-progress"]))
+    assert seen["cfg"].train_options == {}
