@@ -188,15 +188,16 @@ class ModelSet:
                      vs: np.ndarray, want: set[str] | None = None) -> Scores:
         """One dense pass per 10 px lattice phase, read at the integer candidates (us, vs).
 
-        want: the score names a rule reads (None: all). The paper's uncertainties (ee,
-        ee_oof, rnd: two heads and the RND pair) and the prior + correction model (prior,
+        want: the score names a rule reads (None: all). The paper's uncertainties (ee and
+        ee_oof: two heads; rnd: the RND pair) and the prior + correction model (prior,
         pred_mean, pred_std) are only computed when asked for; the others come back None.
         """
         us = np.asarray(us, np.int64)
         vs = np.asarray(vs, np.int64)
         if not self.dense_capable:
             return self.patch_scores_at(rgb_img, height_img, us, vs)
-        paper = want is None or bool(want & {"ee", "ee_oof", "rnd"})
+        ee = want is None or bool(want & {"ee", "ee_oof"})
+        rnd = want is None or "rnd" in want
         physics = self.physics is not None and (
             want is None or bool(want & {"prior", "pred_mean", "pred_std"}))
         out = np.zeros((len(us), N_RAW))
@@ -208,7 +209,7 @@ class ModelSet:
             height = int(vs[idx].max()) - v0 + PATCH_PX
             r = pad_region(rgb_img, u0 - CENTRE_PX, v0 - CENTRE_PX, width, height)
             h = pad_region(height_img, u0 - CENTRE_PX, v0 - CENTRE_PX, width, height)
-            maps = self._dense_maps(r, h, paper, physics)
+            maps = self._dense_maps(r, h, ee, rnd, physics)
             rows = (vs[idx] - v0) // LATTICE_PX
             cols = (us[idx] - u0) // LATTICE_PX
             out[idx, :len(maps)] = maps[:, rows, cols].T
@@ -220,18 +221,21 @@ class ModelSet:
                 out[:, 4], _, out[:, 7:] = volume_and_surface_at(height_img, us, vs,
                                                                  self.physics.geo)
         scores = self._to_units(out, physics)
-        if not paper:
-            scores.ee = scores.ee_oof = scores.rnd = None
+        if not ee:
+            scores.ee = scores.ee_oof = None
+        if not rnd:
+            scores.rnd = None
         return scores
 
-    def _dense_maps(self, rgb: np.ndarray, height: np.ndarray, paper: bool = True,
-                    physics: bool = True) -> np.ndarray:
+    def _dense_maps(self, rgb: np.ndarray, height: np.ndarray, ee: bool = True,
+                    rnd: bool = True, physics: bool = True) -> np.ndarray:
         """Raw maps (normalised mass, ee, ee_oof, rnd[, 0, r, q]) over one image region;
-        rows not asked for (paper: ee, ee_oof, rnd; physics: r, q) are NaN."""
+        rows not asked for (ee: ee and ee_oof; rnd; physics: r, q) are NaN."""
         x = dense_tensor(rgb, height, self.norm)
-        if not paper:
+        same_whitening = replace(self.rnd_norm, clip=None) == replace(self.norm, clip=None)
+        if not rnd:
             xr = None
-        elif replace(self.rnd_norm, clip=None) == replace(self.norm, clip=None):
+        elif same_whitening:
             xr = x.clone()   # same whitening: only the RND clip differs (cheaper than a redo)
             if self.rnd_norm.clip is not None:
                 xr[:, :3].clamp_(-self.rnd_norm.clip, self.rnd_norm.clip)
@@ -244,14 +248,22 @@ class ModelSet:
         centre = centre_heights(hc, rows, cols, self.ref)
         mass = self.mass.head(feat, blocks, centre, dense=True)[:, :, :rows, :cols]
         nan = torch.full_like(mass, float("nan"))
-        if xr is not None:
-            ee = self.ee.dense_features(feat, blocks, centre, rows, cols)
+        if ee:
+            ee_map = self.ee.dense_features(feat, blocks, centre, rows, cols)
             ee_oof = self.ee_oof.dense_features(feat, blocks, centre, rows, cols)
-            rnd = (self.rnd_predictor.dense(xr) - self.rnd_target.dense(xr)) ** 2
-            rnd = rnd.mean(1, keepdim=True)
         else:
-            ee = ee_oof = rnd = nan
-        maps = [mass, ee, ee_oof, rnd]
+            ee_map = ee_oof = nan
+        if xr is not None:
+            # the RND pair sees the mass net's heights (the clip touches colour only): with
+            # the same reference, its block means and tip heights are these, computed once
+            shared = ((blocks, centre) if same_whitening and self.rnd_target.ref == self.ref
+                      and self.rnd_predictor.ref == self.ref else None)
+            rnd_map = (self.rnd_predictor.dense(xr, shared)
+                       - self.rnd_target.dense(xr, shared)) ** 2
+            rnd_map = rnd_map.mean(1, keepdim=True)
+        else:
+            rnd_map = nan
+        maps = [mass, ee_map, ee_oof, rnd_map]
         if self.physics is not None:   # row 4 (the swept volume) is filled in by the caller
             maps += [torch.zeros_like(mass),
                      self.physics.dense_head_outputs(feat, blocks, centre, rows, cols)

@@ -430,14 +430,18 @@ class FCNet(nn.Module):
         return self.head(self.stem.rest(self.stem.first_blocks(u, codes)), blocks,
                          centre).flatten(1)
 
-    def dense(self, x: torch.Tensor) -> torch.Tensor:
-        """Dense path: 1 x C x H x W (whitened absolute height) -> 1 x out_dim x H' x W'."""
+    def dense(self, x: torch.Tensor,
+              height_inputs: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """Dense path: 1 x C x H x W (whitened absolute height) -> 1 x out_dim x H' x W'.
+        height_inputs: (block means, reference heights) of this x's height channel and this
+        network's reference, when another network on the same heights computed them."""
         if not self.head.relative:
             raise ValueError("a colormap-input network has no dense path; score per patch")
         rows, cols = dense_output_shape(x.shape[2], x.shape[3])
-        height = x[:, 3:4]
-        out = self.head(self.stem(x, dense=True), block_means(height),
-                        centre_heights(height, rows, cols, self.ref), dense=True)
+        if height_inputs is None:
+            height = x[:, 3:4]
+            height_inputs = (block_means(height), centre_heights(height, rows, cols, self.ref))
+        out = self.head(self.stem(x, dense=True), *height_inputs, dense=True)
         return out[:, :, :rows, :cols]
 
 

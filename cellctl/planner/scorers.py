@@ -56,8 +56,9 @@ class ModelScorer:
         """want: the score names the rule reads (None: all); the dense path skips the rest."""
         s = self.scores(ctx, cands, want)
         values = {"mass": s.mass}
-        if s.ee is not None:
-            values.update({"ee": s.ee, "ee_oof": s.ee_oof, "rnd": s.rnd})
+        for name in ("ee", "ee_oof", "rnd"):      # None: not computed (want)
+            if getattr(s, name) is not None:
+                values[name] = getattr(s, name)
         if s.pred_mean is not None:   # the prior + correction model (rule p-success)
             values.update({"prior": s.prior, "pred_mean": s.pred_mean,
                            "pred_std": s.pred_std})

@@ -223,5 +223,10 @@ def test_the_dense_pass_computes_only_the_scores_a_rule_reads(scene):
     np.testing.assert_array_equal(paper.rnd, full.rnd)
     np.testing.assert_array_equal(paper.mass, full.mass)
     assert paper.pred_mean is None and ours.ee is None and ours.rnd is None
+    assert paper.ee is None and paper.ee_oof is None        # rule rnd reads mass and rnd
+    heads = ms.dense_scores(rgb, height, cands.u, cands.v, want={"mass", "ee"})
+    np.testing.assert_array_equal(heads.ee, full.ee)
+    np.testing.assert_array_equal(heads.ee_oof, full.ee_oof)
+    assert heads.rnd is None
     np.testing.assert_array_equal(ours.pred_mean, full.pred_mean)
     np.testing.assert_array_equal(ours.pred_std, full.pred_std)
