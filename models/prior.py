@@ -18,7 +18,7 @@ around the datasheet's 1.0): robust at 20 samples.
 What the surface under the fingers looks like (`surface_features_patches` /
 `volume_and_surface_at`, the inputs of the noise model `models.physics.SurfaceNoise`): the
 slope of the footprint's best-fit plane (mm per mm), the RMS of the surface about that
-plane (cm: hole rims, pile edges, ridges) and the share of the insertion depth the tray
+plane (cm: hole rims, pile edges, ridges), the share of the insertion depth the tray
 floor takes from the fingers (0 on deep food, 1 where the grasp point is at the floor
 clamp: fingers that scrape the floor) and the share of the footprint, grown by
 `WALL_BAND_MM` on every side, that is a tray wall's rim (the camera sees the rims at the
@@ -103,11 +103,6 @@ class GripperGeometry:
         return self.span_mm * s * self.width_mm * s / (len(dx) * len(dy))
 
 
-def _tip(window: np.ndarray, geo: GripperGeometry) -> np.ndarray:
-    """N x 25 heights of the 5 x 5 window -> the controller's insertion height, N."""
-    return _tip_from(np.median(window, axis=1), geo)
-
-
 def _tip_from(centre: np.ndarray, geo: GripperGeometry) -> np.ndarray:
     """The grasp point's height (the window's median) -> the insertion height."""
     return np.maximum(centre - geo.grasp_depth_mm, geo.min_grasp_z_mm)
@@ -121,15 +116,21 @@ def _volume(foot: np.ndarray, tip: np.ndarray, geo: GripperGeometry) -> np.ndarr
     return foot.sum(axis=(1, 2), dtype=np.float64) * (geo.sample_area_mm2() / 1000.0)
 
 
+def _footprint_patches(h: np.ndarray, geo: GripperGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """The footprint samples (N x ny x nx, a copy) and the grasp points' heights (the 5 x 5
+    median) of N x 150 x 150 float32 patches: `_footprint_at`'s pixels on the patch path."""
+    r = TIP_RADIUS_PX
+    win = h[:, CENTRE_PX - r:CENTRE_PX + r + 1, CENTRE_PX - r:CENTRE_PX + r + 1]
+    dy, dx = geo.offsets()
+    foot = h[:, CENTRE_PX + dy[:, None], CENTRE_PX + dx[None, :]]
+    return foot, np.median(win.reshape(len(h), -1), axis=1)
+
+
 def swept_volume_patches(height: np.ndarray, geo: GripperGeometry
                          ) -> tuple[np.ndarray, np.ndarray]:
     """N x 150 x 150 absolute heights (mm) -> swept volume (cm3) and tip height (mm)."""
-    h = np.asarray(height, np.float32)
-    r = TIP_RADIUS_PX
-    win = h[:, CENTRE_PX - r:CENTRE_PX + r + 1, CENTRE_PX - r:CENTRE_PX + r + 1]
-    tip = _tip(win.reshape(len(h), -1), geo)
-    dy, dx = geo.offsets()
-    foot = h[:, CENTRE_PX + dy[:, None], CENTRE_PX + dx[None, :]]
+    foot, centre = _footprint_patches(np.asarray(height, np.float32), geo)
+    tip = _tip_from(centre, geo)
     return _volume(foot, tip, geo), tip
 
 
@@ -185,8 +186,8 @@ def _surface(foot: np.ndarray, centre: np.ndarray, walls: np.ndarray, geo: Gripp
     """N x ny x nx footprint heights, N grasp-point heights (the 5 x 5 median) and N wall
     shares -> N x 4 (SURFACE_FEATURES). The plane is a least-squares fit over the
     footprint samples; their offsets are centred, so its three coefficients are
-    independent sums, and the
-    residual's sum of squares is the heights' less the plane's (no residual is formed).
+    independent sums, and the residual's sum of squares is the heights' less the plane's
+    (no residual is formed).
     Heights are taken relative to the grasp point (float32 keeps its precision there) and
     summed by einsum, not BLAS, whose threads would compete with the planner's own."""
     dy, dx = geo.offsets()
@@ -211,15 +212,12 @@ def _surface(foot: np.ndarray, centre: np.ndarray, walls: np.ndarray, geo: Gripp
 def surface_features_patches(height: np.ndarray, geo: GripperGeometry) -> np.ndarray:
     """N x 150 x 150 absolute heights (mm) -> N x 4 surface features (SURFACE_FEATURES)."""
     h = np.asarray(height, np.float32)
-    r = TIP_RADIUS_PX
-    win = h[:, CENTRE_PX - r:CENTRE_PX + r + 1, CENTRE_PX - r:CENTRE_PX + r + 1]
-    dy, dx = geo.offsets()
-    foot = h[:, CENTRE_PX + dy[:, None], CENTRE_PX + dx[None, :]]
+    foot, centre = _footprint_patches(h, geo)
     half_y, half_x = geo.wall_band()
     band = h[:, CENTRE_PX - half_y:CENTRE_PX + half_y + 1,
              CENTRE_PX - half_x:CENTRE_PX + half_x + 1]
     walls = (band >= WALL_LEVEL * geo.tray_depth_mm).mean(axis=(1, 2))
-    return _surface(foot, np.median(win.reshape(len(h), -1), axis=1), walls, geo)
+    return _surface(foot, centre, walls, geo)
 
 
 def _blocks(img: np.ndarray, r0: np.ndarray, c0: np.ndarray, ny: int, nx: int,
