@@ -18,6 +18,12 @@ from cellctl.evaluation.table import METHOD_ORDER, TOLS
 LEARNED = ("baseline", "ee", "ee-oof", "rnd", "p-success")
 
 
+def cell_key(record: dict) -> tuple[str, int, str, object, float]:
+    """What one record stands for: food, size, rule, target and tolerance."""
+    return (record["food"], int(record["size"]), record["method"],
+            record.get("target_index", record.get("target_label")), float(record["tol_pct"]))
+
+
 def mean_rates(records: list[dict]) -> dict[tuple[str, int, str, float], float]:
     """(food, size, method, tol_pct) -> the rate averaged over the targets."""
     rates: dict[tuple[str, int, str, float], list[float]] = defaultdict(list)
@@ -74,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
     from cellctl.evaluation.records import read_records
 
     records: list[dict] = []
+    held: dict[tuple, Path] = {}
     for path in args.records:
         try:
             ours = read_records(path)
@@ -83,6 +90,14 @@ def run(args: argparse.Namespace) -> int:
         except (OSError, ValueError) as exc:
             print(f"cellctl eval-summary: cannot read {path}: {exc}")
             return 2
+        # the same cell from two files would be averaged into one rate: refuse it
+        for r in ours:
+            key = cell_key(r)
+            if held.setdefault(key, path) != path:
+                print(f"cellctl eval-summary: {held[key]} and {path} both hold {key[0]} "
+                      f"{key[2]} at {key[1]} samples, target {key[3]}, {key[4]:g} %: give "
+                      "each cell once (one run's records per food)")
+                return 2
         records += ours
         if args.report is not None:
             from cellctl.evaluation.report import write_report

@@ -50,3 +50,21 @@ def test_report_writes_plots_and_tables_from_the_records_alone(tmp_path):
     tables = (out / "tables_bean.md").read_text()
     assert "Reproduce: `cellctl eval --food bean`" in tables and "Baseline" in tables
     assert (out / "bean_success_vs_size.png").stat().st_size > 1000
+
+
+def test_two_files_with_the_same_cell_are_refused_not_averaged(tmp_path, capsys):
+    # e.g. an old and a new run of one food: averaging them would print a rate neither run had
+    import argparse
+    import json
+
+    from cellctl.evaluation import summary
+
+    for name, rate in (("old.json", 0.7), ("new.json", 0.9)):
+        (tmp_path / name).write_text(json.dumps([{**_rec("p-success", 0, rate),
+                                                  "target_label": "mean"}]))
+    parser = argparse.ArgumentParser()
+    summary.configure(parser)
+    assert summary.run(parser.parse_args([str(tmp_path / "old.json"),
+                                          str(tmp_path / "new.json")])) == 2
+    out = capsys.readouterr().out
+    assert "both hold bean p-success at 20 samples" in out and "0.80" not in out
