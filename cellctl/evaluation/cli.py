@@ -19,6 +19,7 @@ from pathlib import Path
 from cellctl.evaluation.harness import ALL_METHODS, EvalConfig, Evaluation, food_key, known_methods
 from cellctl.evaluation.records import write_records
 from cellctl.evaluation.table import format_table
+from cellctl.training.cli import surface_noise_option
 
 log = logging.getLogger("eval")
 
@@ -63,8 +64,8 @@ def command_line(args: argparse.Namespace) -> str:
         parts.append(f"--tolerance-pct {args.tolerance_pct:g}")
     if args.prior_scale != "1.0":
         parts.append(f"--prior-scale {args.prior_scale}")
-    if args.surface_noise:
-        parts.append("--surface-noise")
+    if not args.surface_noise:
+        parts.append("--no-surface-noise")
     if args.json is not None:
         parts.append(f"--json {args.json}")
     return " ".join(parts)
@@ -109,10 +110,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--prior-scale", default="1.0",
                         help="the prior's gripper geometry deliberately off: footprint[,hold] "
                              "scale, e.g. 1.25 (the plant stays the same; default 1.0)")
-    parser.add_argument("--surface-noise", action="store_true",
-                        help="train the prior + correction model with its noise level from "
-                             "the surface under the fingers (`cellctl train --surface-noise`; "
-                             "use a workdir of its own)")
+    surface_noise_option(parser, " (as `cellctl train`; a bundle of the other noise model "
+                                 "is retrained, so give each its own --workdir)")
     parser.add_argument("--no-ci", action="store_true", help="print rates without intervals")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -127,8 +126,7 @@ def run(args: argparse.Namespace) -> int:
 
         prior = parse_scale(args.prior_scale)
         train_options: dict = {"prior_scale": prior} if prior != 1.0 else {}
-        if args.surface_noise:
-            train_options["surface_noise"] = True
+        train_options["surface_noise"] = bool(args.surface_noise)
         cfg = EvalConfig(foods=args.food, sizes=args.sizes, methods=args.methods,
                          attempts=args.attempts, seeds=args.seeds, first_seed=args.first_seed,
                          collect_n=args.collect, train_n=args.train_pool, targets=args.targets,

@@ -47,6 +47,9 @@ SERVE_VERSION = 2
 # planner's scale feedback (cellctl/planner/feedback.py)
 RULE_VERSIONS = {"p-success": 2}
 PAPER_METHODS = ("random", "baseline", "ee", "ee-oof", "rnd", "oracle", "oracle-u")
+# rules that read only the paper's networks of a bundle: their cells are keyed on those
+# (learning_api.paper_key), every other learned rule's on the bundle's version
+PAPER_NET_RULES = ("baseline", "ee", "ee-oof", "rnd")
 ALL_METHODS = PAPER_METHODS     # the default of --methods: the paper's seven
 
 
@@ -287,8 +290,17 @@ class CellTask:
     t_index: int
     target: Target
     bundle: str          # '' for a model-free rule
-    bundle_version: str
+    bundle_version: str  # what its rule reads of the bundle: `bundle_key`
     order_tol: float = 0.0   # the orders' tolerance (%); 0: the controller's default
+
+
+def bundle_key(method: str, bundle_dir: str, version: str) -> str:
+    """What a cell of this rule depends on in the bundle (`CellTask.bundle_version`)."""
+    if method in PAPER_NET_RULES:
+        from cellctl.evaluation import learning_api
+
+        return learning_api.paper_key(Path(bundle_dir))
+    return version
 
 
 def _cell_fingerprint(cfg: EvalConfig, task: CellTask, food: str) -> str:
@@ -450,7 +462,8 @@ class Evaluation:
 
         def learned_tasks(seed: int, size: int, bundle: tuple[str, str, float]) -> list[CellTask]:
             path, version, _ = bundle
-            return [CellTask(spec, seed, method, size, t_index, target, path, version, tol)
+            keys = {m: bundle_key(m, path, version) for m in learned}
+            return [CellTask(spec, seed, method, size, t_index, target, path, keys[method], tol)
                     for method in learned for tol in cfg.order_tolerances(method)
                     for t_index, target in enumerate(targets)]
 

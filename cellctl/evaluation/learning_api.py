@@ -24,6 +24,40 @@ def bundle_version(bundle_dir: Path) -> str:
     return str(meta.get("version", ""))
 
 
+# what the paper's rules read of a bundle: its five networks (weights, configuration, input
+# whitening) and the samples and masses they were trained on
+PAPER_NETS = ("mass", "ee", "ee_oof", "rnd_target", "rnd_predictor")
+PAPER_META = ("food", "trainer", "dataset_hash", "sample_ids", "mass_range_g",
+              "food_profile_toml")
+
+
+def paper_key(bundle_dir: Path) -> str:
+    """A hash of what the paper's rules read of the bundle, and nothing else.
+
+    The version names the training's time, so any retraining, e.g. of the prior +
+    correction model alone, would make every cell of the bundle stale. The paper's networks
+    are trained first, from the same seed, and do not change with the prior model's
+    options; keyed on their content, the paper's rules keep their finished cells when only
+    that model changes (and lose them when a byte of their own networks does)."""
+    import hashlib
+    import json
+
+    import torch
+
+    bundle_dir = Path(bundle_dir)
+    meta = json.loads((bundle_dir / "bundle.json").read_text())
+    state = torch.load(bundle_dir / "weights.pt", map_location="cpu", weights_only=True)
+    digest = hashlib.sha256()
+    nets = {k: v for k, v in meta.get("models", {}).items() if k != "physics"}
+    digest.update(json.dumps({"models": nets, **{k: meta.get(k) for k in PAPER_META}},
+                             sort_keys=True).encode())
+    for part in PAPER_NETS:
+        for name, tensor in sorted(state[part].items()):
+            digest.update(f"{part}.{name}{tuple(tensor.shape)}".encode())
+            digest.update(tensor.contiguous().numpy().tobytes())
+    return "paper-nets-" + digest.hexdigest()[:16]
+
+
 def given_geometry(bundle) -> tuple[float, float] | None:
     """The prior geometry's (footprint, hold) scales a bundle was *given* to train with (its
     physics model holds the fitted ones, which the grasps may have moved off the given)."""
@@ -37,7 +71,7 @@ def given_geometry(bundle) -> tuple[float, float] | None:
 
 
 def _bundle_ok(bundle_dir: Path, size: int, net: dict | None = None,
-               prior_scale: object = 1.0, surface_noise: bool = False) -> bool:
+               prior_scale: object = 1.0, surface_noise: bool = True) -> bool:
     """A bundle there, loadable, trained on `size` samples with the networks asked for (a
     bundle of an older network, e.g. centre-relative heights, is retrained, not reused)."""
     from models.bundle import BundleError, load_bundle
@@ -78,13 +112,13 @@ def ensure_bundle(db: Path, food: str, size: int, out_dir: Path, seed: int,
     """The bundle trained on the first `size` usable samples, or (subset_seed set) on
     `size` drawn from the first `pool` (the learning side's own dataset and bundle
     writer); trained only when it is not there yet."""
-    from cellctl.training.pipeline import TrainConfig, train_models
+    from cellctl.training.pipeline import SURFACE_NOISE, TrainConfig, train_models
 
     out_dir = Path(out_dir)
     options = dict(options or {})
     net = options.get("net", TrainConfig().net)
     if _bundle_ok(out_dir, size, net.to_dict(), options.get("prior_scale", 1.0),
-                  bool(options.get("surface_noise", False))):
+                  bool(options.get("surface_noise", SURFACE_NOISE))):
         return out_dir
     from cellctl.data.store import SampleStore
     from cellctl.training.bundle import write_bundle

@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cellctl.training.pipeline import TrainConfig, later_figures, train_models
+from cellctl.training.cli import surface_noise_option
+from cellctl.training.pipeline import SURFACE_NOISE, TrainConfig, later_figures, train_models
 
 COVERAGES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.68, 0.8, 0.9, 0.95, 0.99)
 
@@ -51,9 +52,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--prior-scale", default="1.0",
                         help="the prior's footprint[,hold] scale: a deliberately wrong "
                              "gripper geometry (e.g. 1.25 or 0.75,1.25)")
-    parser.add_argument("--surface-noise", action="store_true",
-                        help="train with the surface noise model (`cellctl train "
-                             "--surface-noise`; without --bundles)")
+    surface_noise_option(parser, " (when training, without --bundles)")
     parser.add_argument("--plot", default=None, help="reliability plot PNG to write")
     parser.add_argument("--json", default=None, help="write the figures here")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -113,7 +112,7 @@ def later_row(n: int, s, mass: np.ndarray, train_mean: float | np.ndarray,
 
 def measure(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray, sizes: list[int],
             later: int, seed: int, prior_scale: float | tuple[float, float],
-            surface_noise: bool = False) -> list[dict]:
+            surface_noise: bool = SURFACE_NOISE) -> list[dict]:
     rows = []
     for n in sizes:
         if n + 10 > len(mass):

@@ -18,9 +18,18 @@ import torch
 from cellctl.data.store import SampleStore
 from cellctl.training.bundle import write_bundle
 from cellctl.training.dataset import load_dataset, load_later
-from cellctl.training.pipeline import TrainConfig, site_net_config, train_models
+from cellctl.training.pipeline import SURFACE_NOISE, TrainConfig, site_net_config, train_models
 
 log = logging.getLogger("training")
+
+
+def surface_noise_option(parser: argparse.ArgumentParser, note: str = "") -> None:
+    """--surface-noise / --no-surface-noise, the same switch on train, eval and calibration."""
+    parser.add_argument("--surface-noise", action=argparse.BooleanOptionalAction,
+                        default=SURFACE_NOISE,
+                        help="the prior + correction model's noise level from the surface "
+                             "under the fingers (slope, roughness, floor, rim; the default); "
+                             "--no-surface-noise: one relative level per food" + note)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -36,9 +45,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--prior-scale", default="1.0",
                         help="the prior's footprint[,hold] scale: a deliberately wrong "
                              "gripper geometry for the robustness evaluation (default 1.0)")
-    parser.add_argument("--surface-noise", action="store_true",
-                        help="the prior + correction model's noise level from the surface "
-                             "under the fingers (slope, roughness, floor), not one per food")
+    surface_noise_option(parser)
     parser.add_argument("--size", type=int, default=None, help="number of samples (default all)")
     parser.add_argument("--subset-seed", type=int, default=None,
                         help="draw --size samples at random with this seed (default: the first)")

@@ -60,6 +60,10 @@ def site_net_config(**overrides: object) -> NetConfig:
                         "min_grasp_z_mm": load_controller().min_grasp_z_mm, **overrides})
 
 
+# the default noise model of the prior + correction model: from the surface under the fingers
+SURFACE_NOISE = True
+
+
 @dataclass
 class TrainConfig:
     seed: int = 0
@@ -85,8 +89,9 @@ class TrainConfig:
     # (0.75, 1.25): the robustness evaluation; the plant is unchanged
     prior_scale: float | tuple[float, float] = 1.0
     # the noise level of the prior + correction model from the surface under the fingers
-    # (slope, roughness, floor), not one level per food (models.physics.SurfaceNoise)
-    surface_noise: bool = False
+    # (slope, roughness, floor, rim), not one level per food (models.physics.SurfaceNoise);
+    # False: one relative level per food (`--no-surface-noise`, bundles before the option)
+    surface_noise: bool = SURFACE_NOISE
     # the food profile the samples were collected with (a .toml path or its text), kept in
     # the bundle so that a food outside the built-ins can be used again from the bundle alone
     food_profile: str = ""

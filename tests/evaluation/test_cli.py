@@ -79,8 +79,8 @@ def test_a_bundle_without_the_prior_model_or_of_another_geometry_is_retrained(tm
     assert not _bundle_ok(tmp_path / "old", 50)
     ms.physics = PhysicsModel(ms.cfg, GripperGeometry(), PriorParams(0.4, 1.0))
     save_bundle(tmp_path / "new", ms, meta)
-    assert _bundle_ok(tmp_path / "new", 50)
-    assert not _bundle_ok(tmp_path / "new", 50, prior_scale=1.25)
+    assert _bundle_ok(tmp_path / "new", 50, surface_noise=False)
+    assert not _bundle_ok(tmp_path / "new", 50, prior_scale=1.25, surface_noise=False)
     # the grasps moved the fitted geometry off the datasheet it was given: still the bundle
     # of the datasheet run, reused on resume (not retrained, which would redo its cells)
     ms.physics = PhysicsModel(ms.cfg, GripperGeometry(prior_scale_footprint=1.12,
@@ -88,19 +88,20 @@ def test_a_bundle_without_the_prior_model_or_of_another_geometry_is_retrained(tm
                               PriorParams(0.4, 1.0))
     fitted = {**meta, "metrics": {"physics": {"geometry_given": [1.0, 1.0]}}}
     save_bundle(tmp_path / "fitted", ms, fitted)
-    assert _bundle_ok(tmp_path / "fitted", 50)
-    assert not _bundle_ok(tmp_path / "fitted", 50, prior_scale=1.25)
+    assert _bundle_ok(tmp_path / "fitted", 50, surface_noise=False)
+    assert not _bundle_ok(tmp_path / "fitted", 50, prior_scale=1.25, surface_noise=False)
     # trained by an older trainer (bundle.json without "trainer"): retrained, so that a
     # resumed table never mixes two trainers' bundles
     save_bundle(tmp_path / "older", ms, {k: v for k, v in fitted.items() if k != "trainer"})
-    assert not _bundle_ok(tmp_path / "older", 50)
-    # the noise model asked for (--surface-noise) and the one in the bundle must agree
-    assert not _bundle_ok(tmp_path / "fitted", 50, surface_noise=True)
+    assert not _bundle_ok(tmp_path / "older", 50, surface_noise=False)
+    # the noise model asked for (--[no-]surface-noise) and the one in the bundle must agree:
+    # a bundle of one noise level is retrained for the default, surface noise
+    assert not _bundle_ok(tmp_path / "fitted", 50)
     ms.physics.surface = SurfaceNoise((-3.0, 0.1, 0.1, 0.1, 0.1), (0.0,) * 4, (1.0,) * 4,
                                       (0.0,) * 4, (1.0,) * 4)
     save_bundle(tmp_path / "surface", ms, fitted)
-    assert _bundle_ok(tmp_path / "surface", 50, surface_noise=True)
-    assert not _bundle_ok(tmp_path / "surface", 50)
+    assert _bundle_ok(tmp_path / "surface", 50)
+    assert not _bundle_ok(tmp_path / "surface", 50, surface_noise=False)
 
 
 def test_surface_noise_reaches_the_training_options(monkeypatch) -> None:
@@ -117,12 +118,55 @@ def test_surface_noise_reaches_the_training_options(monkeypatch) -> None:
             raise Stop
 
     monkeypatch.setattr(cli, "Evaluation", Capture)
-    args = _parse(["--food", "coffee", "--surface-noise", "--prior-scale", "1.25",
+    args = _parse(["--food", "coffee", "--no-surface-noise", "--prior-scale", "1.25",
                    "--no-progress"])
-    assert "--prior-scale 1.25 --surface-noise" in cli.command_line(args)
+    assert "--prior-scale 1.25 --no-surface-noise" in cli.command_line(args)
     with pytest.raises(Stop):
         cli.run(args)
-    assert seen["cfg"].train_options == {"prior_scale": 1.25, "surface_noise": True}
-    with pytest.raises(Stop):
-        cli.run(_parse(["--food", "coffee", "--no-progress"]))
-    assert seen["cfg"].train_options == {}
+    assert seen["cfg"].train_options == {"prior_scale": 1.25, "surface_noise": False}
+    # the default is the surface noise model; the old flag still says so (older records'
+    # commands carry it) and the command line leaves the default out
+    for argv in (["--food", "coffee"], ["--food", "coffee", "--surface-noise"]):
+        args = _parse([*argv, "--no-progress"])
+        assert "surface-noise" not in cli.command_line(args)
+        with pytest.raises(Stop):
+            cli.run(args)
+        assert seen["cfg"].train_options == {"surface_noise": True}
+
+
+def test_the_paper_rules_cells_are_keyed_on_the_paper_networks_alone(tmp_path) -> None:
+    # retraining the prior + correction model alone (e.g. another noise model) keeps the
+    # paper rules' finished cells; a changed paper network, or p-success, does not
+    from dataclasses import replace
+
+    import torch
+
+    from cellctl.evaluation.harness import bundle_key
+    from cellctl.vision.inputs import InputNorm
+    from models.bundle import save_bundle
+    from models.estimator import ModelSet
+    from models.fcn import NetConfig
+    from models.physics import PhysicsModel, SurfaceNoise
+    from models.prior import GripperGeometry, PriorParams
+
+    norm = InputNorm(height_std=8.0)
+    torch.manual_seed(0)
+    ms = ModelSet(NetConfig(), norm, replace(norm, clip=5.0), 22.0, 5.0).eval()
+    ms.physics = PhysicsModel(ms.cfg, GripperGeometry(), PriorParams(0.4, 1.0))
+    meta = {"food": "coffee", "sizes": {"samples": 50}, "mass_range_g": [5.0, 35.0]}
+    save_bundle(tmp_path / "one", ms, {**meta, "version": "coffee-t1"})
+    ms.physics.surface = SurfaceNoise((-3.0, 0.1, 0.1, 0.1, 0.1), (0.0,) * 4, (1.0,) * 4,
+                                      (0.0,) * 4, (1.0,) * 4)
+    ms.physics.gate = 0.5
+    save_bundle(tmp_path / "two", ms, {**meta, "version": "coffee-t2"})
+    key = {d: {m: bundle_key(m, str(tmp_path / d), f"coffee-{d}") for m in ("rnd", "p-success")}
+           for d in ("one", "two")}
+    assert key["one"]["rnd"] == key["two"]["rnd"]
+    assert key["one"]["p-success"] != key["two"]["p-success"]
+    with torch.no_grad():
+        ms.rnd_predictor.head.out.bias.add_(1e-6)
+    save_bundle(tmp_path / "three", ms, {**meta, "version": "coffee-t3"})
+    assert bundle_key("rnd", str(tmp_path / "three"), "coffee-t3") != key["two"]["rnd"]
+    save_bundle(tmp_path / "four", ms, {**meta, "version": "coffee-t4", "mass_range_g": [1, 2]})
+    assert bundle_key("rnd", str(tmp_path / "four"), "v") != \
+        bundle_key("rnd", str(tmp_path / "three"), "v")

@@ -299,6 +299,7 @@ def test_a_bundle_with_surface_noise_round_trips(tmp_path, data):
     a = result.models.patch_scores(rgb[40:60], h[40:60])
     b = loaded.patch_scores(rgb[40:60], h[40:60])
     np.testing.assert_array_equal(a.pred_std, b.pred_std)
-    plain = train_models(rgb[:40], h[:40], m[:40], tiny_config())
+    cfg.surface_noise = False           # --no-surface-noise: one level per food, as before
+    plain = train_models(rgb[:40], h[:40], m[:40], cfg)
     assert plain.models.physics.surface is None and "surface_noise" not in \
         plain.models.physics.meta()
