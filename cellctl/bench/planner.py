@@ -1,8 +1,8 @@
 """`cellctl bench planner`: dense vs per-patch plan latency over the same candidates, and RSS.
 
 End to end as the planner process does it: decode the rgbd_frame_t, fill what holes remain,
-score mass + EE + EE-OOF + RND and the prior + correction model (swept volume, correction and
-noise heads) for every candidate, select. The per-patch run crops every
+score mass + EE + EE-OOF + RND and the prior + correction model (swept volume, surface
+features, correction and noise heads) for every candidate, select. The per-patch run crops every
 candidate and scores the patches in batches (the paper's way). Figures only, no assertions.
 """
 
@@ -71,14 +71,18 @@ def _bundle(path: str | None):
 
     if path:
         return load_bundle(path)
-    from models.physics import PhysicsModel
-    from models.prior import GripperGeometry, PriorParams
+    from models.physics import PhysicsModel, SurfaceNoise
+    from models.prior import SURFACE_FEATURES, GripperGeometry, PriorParams
 
     norm = InputNorm(height_std=8.0)
     models = ModelSet(NetConfig(), norm, replace(norm, clip=5.0), 22.0, 5.0)
-    # with the prior + correction model: its two heads and the swept volume are scored too
+    # with the prior + correction model as trained by default: its two heads, the swept
+    # volume and the surface features are scored too
     models.physics = PhysicsModel(models.cfg, GripperGeometry(), PriorParams(0.4, 1.0),
                                   [PriorParams(0.4, 1.0)] * 5)
+    k = len(SURFACE_FEATURES)
+    models.physics.surface = SurfaceNoise((-3.0,) + (0.1,) * k, (0.0,) * k, (1.0,) * k,
+                                          (-1e3,) * k, (1e3,) * k)
     models.eval()
     return Bundle(models, {"food": "coffee", "version": "untrained", "mass_range_g": [0, 1e3]})
 
