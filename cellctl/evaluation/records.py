@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 from collections import defaultdict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -142,10 +143,34 @@ def aggregate(cells: list[CellResult], sizes: list[int],
                 "judged_by": "scale readings (whole grams)",
             }
             rec["rate_header_g"] = rec["successes_header_g"] / n if n else math.nan
+            rec.update(miss_budget(group))
             if reference is not None:
                 rec["paper_rate"] = reference.get((food, size, method, t_index, tol))
             records.append(rec)
     return records
+
+
+def miss_budget(cells: list[CellResult]) -> dict[str, float]:
+    """Where the misses come from, in % of the target, over the grasps made (diagnostic,
+    from the simulator's own numbers; never judged): `offset`, the chosen grasp's noise-free
+    expected mass against the target (what the rule chose: mean and std), and `scatter`,
+    the plant's grasp against that expectation (std: what no rule chooses away except by
+    choosing quieter spots). A rule misses a band of +-tol when offset and scatter together
+    leave it."""
+    offset, scatter = [], []
+    for c in cells:
+        for a in c.attempts:
+            if not a.refused and math.isfinite(a.expected_g) and c.target_g > 0:
+                offset.append(100.0 * (a.expected_g - c.target_g) / c.target_g)
+                if math.isfinite(a.true_g):
+                    scatter.append(100.0 * (a.true_g - a.expected_g) / c.target_g)
+    if len(offset) < 2:
+        return {}
+    out = {"offset_mean_pct": statistics.fmean(offset),
+           "offset_sd_pct": statistics.pstdev(offset)}
+    if len(scatter) >= 2:
+        out["scatter_sd_pct"] = statistics.pstdev(scatter)
+    return out
 
 
 def validate_record(rec: dict[str, Any]) -> None:

@@ -57,6 +57,37 @@ def summary_lines(records: list[dict]) -> list[str]:
     return lines
 
 
+BUDGET_RULES = "p-success,oracle,oracle-u"
+
+
+def budget_lines(records: list[dict], rules: list[str]) -> list[str]:
+    """Per food, size, tolerance and rule: the rate, and where its misses come from (the
+    records' `offset_*` and `scatter_sd_pct`, `records.miss_budget`), averaged over the
+    targets like the rates. Records written before those fields existed give no row."""
+    fields = ("rate", "offset_mean_pct", "offset_sd_pct", "scatter_sd_pct")
+    groups: dict[tuple[str, int, float, str], list[dict]] = defaultdict(list)
+    for r in records:
+        if r["method"] in rules and "offset_sd_pct" in r:
+            groups[(r["food"], int(r["size"]), float(r["tol_pct"]), r["method"])].append(r)
+    lines: list[str] = []
+    for food in sorted({k[0] for k in groups}):
+        lines += [f"**{food}**: the chosen grasps' noise-free mass against the target "
+                  "(offset) and the plant's scatter about it, % of the target", "",
+                  "| size | tol | rule | rate | offset mean | offset std | scatter std |",
+                  "|---|---|---|---|---|---|---|"]
+        for (f, size, tol, method) in sorted(groups, key=lambda k: (k[1], -k[2],
+                                                                  rules.index(k[3]))):
+            if f != food:
+                continue
+            got = groups[(f, size, tol, method)]
+            mean = {k: sum(r.get(k, math.nan) for r in got) / len(got) for k in fields}
+            lines.append(f"| {size} | {tol:g} % | {method} | {mean['rate']:.2f} | "
+                         f"{mean['offset_mean_pct']:+.1f} | {mean['offset_sd_pct']:.1f} | "
+                         f"{mean['scatter_sd_pct']:.1f} |")
+        lines.append("")
+    return lines
+
+
 def below_random_line(means: dict[tuple[str, int, str, float], float], food: str) -> str:
     """Which learned rules fell below random grasping (mean over the targets), where."""
     below = []
@@ -74,6 +105,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", type=Path, default=None,
                         help="also write each JSON's plots and per-target tables here (as "
                              "cellctl eval --report, from the records and their .meta.json)")
+    parser.add_argument("--budget", nargs="?", const=BUDGET_RULES, default=None,
+                        metavar="RULES",
+                        help="also print where the misses come from: the chosen grasps' "
+                             "noise-free mass against the target and the plant's scatter, "
+                             f"for these rules (default {BUDGET_RULES})")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -105,4 +141,6 @@ def run(args: argparse.Namespace) -> int:
             tables = write_report(ours, meta, args.report, str(meta.get("command", "")))
             print(f"wrote plots and tables of {path.name} to {tables}")
     print("\n".join(summary_lines(records)))
+    if args.budget:
+        print("\n".join(budget_lines(records, [m.strip() for m in args.budget.split(",")])))
     return 0

@@ -68,3 +68,21 @@ def test_two_files_with_the_same_cell_are_refused_not_averaged(tmp_path, capsys)
                                           str(tmp_path / "new.json")])) == 2
     out = capsys.readouterr().out
     assert "both hold bean p-success at 20 samples" in out and "0.80" not in out
+
+
+def test_the_miss_budget_splits_a_rules_misses_into_its_choice_and_the_plants_scatter():
+    # two grasps at a 20 g target: chosen where 21 g and 19 g are expected (offset +-5 %),
+    # the plant then gave 1 g more than expected both times (scatter 0: no spread about it)
+    from cellctl.evaluation.records import Attempt, CellResult, aggregate
+    from cellctl.evaluation.summary import budget_lines
+
+    attempts = [Attempt(0.0, 0.0, 22.0, true_g=22.0, expected_g=21.0),
+                Attempt(0.0, 0.0, 20.0, true_g=20.0, expected_g=19.0),
+                Attempt(0.0, 0.0, 0.0, refused=True)]
+    rec = aggregate([CellResult("bean", 0, 20, "p-success", "mean", 1, 20.0, attempts)],
+                    [20])[0]
+    assert rec["offset_mean_pct"] == 0.0 and abs(rec["offset_sd_pct"] - 5.0) < 1e-12
+    assert rec["scatter_sd_pct"] == 0.0
+    lines = budget_lines([rec], ["p-success"])
+    assert "| 20 | 5 % | p-success | 0.33 | +0.0 | 5.0 | 0.0 |" in lines
+    assert budget_lines([rec], ["oracle"]) == []
