@@ -63,12 +63,17 @@ BUDGET_RULES = "p-success,oracle,oracle-u"
 def budget_lines(records: list[dict], rules: list[str]) -> list[str]:
     """Per food, size, tolerance and rule: the rate, and where its misses come from (the
     records' `offset_*` and `scatter_sd_pct`, `records.miss_budget`), averaged over the
-    targets like the rates. Records written before those fields existed give no row."""
+    targets like the rates. A rule without a model (`oracle`) has one row per tolerance,
+    size "any". Records written before those fields existed give no row."""
     fields = ("rate", "offset_mean_pct", "offset_sd_pct", "scatter_sd_pct")
     groups: dict[tuple[str, int, float, str], list[dict]] = defaultdict(list)
     for r in records:
         if r["method"] in rules and "offset_sd_pct" in r:
-            groups[(r["food"], int(r["size"]), float(r["tol_pct"]), r["method"])].append(r)
+            size = 0 if r.get("size_independent") else int(r["size"])
+            key = (r["food"], size, float(r["tol_pct"]), r["method"])
+            if size == 0 and any(o["target_index"] == r["target_index"] for o in groups[key]):
+                continue                    # the same cell, reported under another size
+            groups[key].append(r)
     lines: list[str] = []
     for food in sorted({k[0] for k in groups}):
         lines += [f"**{food}**: the chosen grasps' noise-free mass against the target "
@@ -81,7 +86,7 @@ def budget_lines(records: list[dict], rules: list[str]) -> list[str]:
                 continue
             got = groups[(f, size, tol, method)]
             mean = {k: sum(r.get(k, math.nan) for r in got) / len(got) for k in fields}
-            lines.append(f"| {size} | {tol:g} % | {method} | {mean['rate']:.2f} | "
+            lines.append(f"| {size or 'any'} | {tol:g} % | {method} | {mean['rate']:.2f} | "
                          f"{mean['offset_mean_pct']:+.1f} | {mean['offset_sd_pct']:.1f} | "
                          f"{mean['scatter_sd_pct']:.1f} |")
         lines.append("")

@@ -86,3 +86,9 @@ def test_the_miss_budget_splits_a_rules_misses_into_its_choice_and_the_plants_sc
     lines = budget_lines([rec], ["p-success"])
     assert "| 20 | 5 % | p-success | 0.33 | +0.0 | 5.0 | 0.0 |" in lines
     assert budget_lines([rec], ["oracle"]) == []
+    # a model-free rule's cell is reported under every size: one row, size "any"
+    oracle = aggregate([CellResult("bean", 0, 0, "oracle", "mean", 1, 20.0, attempts[:2])],
+                       [20, 50])
+    rows = [line for line in budget_lines(oracle, ["oracle"]) if "| oracle |" in line]
+    assert rows == ["| any | 10 % | oracle | 1.00 | +0.0 | 5.0 | 0.0 |",
+                    "| any | 5 % | oracle | 0.50 | +0.0 | 5.0 | 0.0 |"]
