@@ -290,17 +290,18 @@ class CellTask:
     t_index: int
     target: Target
     bundle: str          # '' for a model-free rule
-    bundle_version: str  # what its rule reads of the bundle: `bundle_key`
+    bundle_version: str  # what its rule reads of the bundle: `bundle_keys`
     order_tol: float = 0.0   # the orders' tolerance (%); 0: the controller's default
 
 
-def bundle_key(method: str, bundle_dir: str, version: str) -> str:
-    """What a cell of this rule depends on in the bundle (`CellTask.bundle_version`)."""
-    if method in PAPER_NET_RULES:
+def bundle_keys(methods: list[str], bundle_dir: str, version: str) -> dict[str, str]:
+    """Per rule, what its cells depend on in the bundle (`CellTask.bundle_version`)."""
+    paper = None
+    if any(m in PAPER_NET_RULES for m in methods):
         from cellctl.evaluation import learning_api
 
-        return learning_api.paper_key(Path(bundle_dir))
-    return version
+        paper = learning_api.paper_key(Path(bundle_dir))
+    return {m: paper if m in PAPER_NET_RULES else version for m in methods}
 
 
 def _cell_fingerprint(cfg: EvalConfig, task: CellTask, food: str) -> str:
@@ -462,7 +463,7 @@ class Evaluation:
 
         def learned_tasks(seed: int, size: int, bundle: tuple[str, str, float]) -> list[CellTask]:
             path, version, _ = bundle
-            keys = {m: bundle_key(m, path, version) for m in learned}
+            keys = bundle_keys(learned, path, version)
             return [CellTask(spec, seed, method, size, t_index, target, path, keys[method], tol)
                     for method in learned for tol in cfg.order_tolerances(method)
                     for t_index, target in enumerate(targets)]

@@ -141,7 +141,7 @@ def test_the_paper_rules_cells_are_keyed_on_the_paper_networks_alone(tmp_path) -
 
     import torch
 
-    from cellctl.evaluation.harness import bundle_key
+    from cellctl.evaluation.harness import bundle_keys
     from cellctl.vision.inputs import InputNorm
     from models.bundle import save_bundle
     from models.estimator import ModelSet
@@ -159,14 +159,14 @@ def test_the_paper_rules_cells_are_keyed_on_the_paper_networks_alone(tmp_path) -
                                       (0.0,) * 4, (1.0,) * 4)
     ms.physics.gate = 0.5
     save_bundle(tmp_path / "two", ms, {**meta, "version": "coffee-t2"})
-    key = {d: {m: bundle_key(m, str(tmp_path / d), f"coffee-{d}") for m in ("rnd", "p-success")}
+    key = {d: bundle_keys(["rnd", "p-success"], str(tmp_path / d), f"coffee-{d}")
            for d in ("one", "two")}
     assert key["one"]["rnd"] == key["two"]["rnd"]
     assert key["one"]["p-success"] != key["two"]["p-success"]
     with torch.no_grad():
         ms.rnd_predictor.head.out.bias.add_(1e-6)
     save_bundle(tmp_path / "three", ms, {**meta, "version": "coffee-t3"})
-    assert bundle_key("rnd", str(tmp_path / "three"), "coffee-t3") != key["two"]["rnd"]
+    assert bundle_keys(["rnd"], str(tmp_path / "three"), "t3")["rnd"] != key["two"]["rnd"]
     save_bundle(tmp_path / "four", ms, {**meta, "version": "coffee-t4", "mass_range_g": [1, 2]})
-    assert bundle_key("rnd", str(tmp_path / "four"), "v") != \
-        bundle_key("rnd", str(tmp_path / "three"), "v")
+    assert bundle_keys(["rnd"], str(tmp_path / "four"), "v") != \
+        bundle_keys(["rnd"], str(tmp_path / "three"), "v")
