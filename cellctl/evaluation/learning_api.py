@@ -71,7 +71,7 @@ def given_geometry(bundle) -> tuple[float, float] | None:
 
 
 def _bundle_ok(bundle_dir: Path, size: int, net: dict | None = None,
-               prior_scale: object = 1.0, surface_noise: bool = True) -> bool:
+               prior_scale: object = 1.0, surface_noise: bool | None = None) -> bool:
     """A bundle there, loadable, trained on `size` samples with the networks asked for (a
     bundle of an older network, e.g. centre-relative heights, is retrained, not reused)."""
     from models.bundle import BundleError, load_bundle
@@ -99,6 +99,10 @@ def _bundle_ok(bundle_dir: Path, size: int, net: dict | None = None,
         log.info("retraining: the bundle in %s has no prior + correction model of this "
                  "geometry", bundle_dir)
         return False
+    if surface_noise is None:
+        from cellctl.training.pipeline import SURFACE_NOISE
+
+        surface_noise = SURFACE_NOISE
     if (physics.surface is not None) != bool(surface_noise):
         log.info("retraining: the bundle in %s has %s surface noise model", bundle_dir,
                  "a" if physics.surface is not None else "no")

@@ -24,11 +24,15 @@ def cell_key(record: dict) -> tuple[str, int, str, object, float]:
             record.get("target_index", record.get("target_label")), float(record["tol_pct"]))
 
 
-def mean_rates(records: list[dict]) -> dict[tuple[str, int, str, float], float]:
-    """(food, size, method, tol_pct) -> the rate averaged over the targets."""
+def mean_rates(records: list[dict], field: str = "rate"
+               ) -> dict[tuple[str, int, str, float], float]:
+    """(food, size, method, tol_pct) -> the rate (or another field) averaged over the
+    targets; records without the field are left out."""
     rates: dict[tuple[str, int, str, float], list[float]] = defaultdict(list)
     for r in records:
-        rates[(r["food"], int(r["size"]), r["method"], float(r["tol_pct"]))].append(r["rate"])
+        if field in r:
+            rates[(r["food"], int(r["size"]), r["method"], float(r["tol_pct"]))].append(
+                r[field])
     return {k: sum(v) / len(v) for k, v in rates.items()}
 
 
@@ -65,27 +69,24 @@ def budget_lines(records: list[dict], rules: list[str]) -> list[str]:
     records' `offset_*` and `scatter_sd_pct`, `records.miss_budget`), averaged over the
     targets like the rates. A rule without a model (`oracle`) has one row per tolerance,
     size "any". Records written before those fields existed give no row."""
-    fields = ("rate", "offset_mean_pct", "offset_sd_pct", "scatter_sd_pct")
-    groups: dict[tuple[str, int, float, str], list[dict]] = defaultdict(list)
-    for r in records:
-        if r["method"] in rules and "offset_sd_pct" in r:
-            size = 0 if r.get("size_independent") else int(r["size"])
-            key = (r["food"], size, float(r["tol_pct"]), r["method"])
-            if size == 0 and any(o["target_index"] == r["target_index"] for o in groups[key]):
-                continue                    # the same cell, reported under another size
-            groups[key].append(r)
+    chosen = [r for r in records if r["method"] in rules and "offset_sd_pct" in r]
+    means = {f: mean_rates(chosen, f) for f in
+             ("rate", "offset_mean_pct", "offset_sd_pct", "scatter_sd_pct")}
+    # a model-free rule's records repeat, the same, under every size: one row, size 0
+    free = {r["method"] for r in chosen if r.get("size_independent")}
+    rows = {(f, 0 if m in free else s, t, m): (f, s, m, t) for f, s, m, t in means["rate"]}
     lines: list[str] = []
-    for food in sorted({k[0] for k in groups}):
+    for food in sorted({k[0] for k in rows}):
         lines += [f"**{food}**: the chosen grasps' noise-free mass against the target "
                   "(offset) and the plant's scatter about it, % of the target", "",
                   "| size | tol | rule | rate | offset mean | offset std | scatter std |",
                   "|---|---|---|---|---|---|---|"]
-        for (f, size, tol, method) in sorted(groups, key=lambda k: (k[1], -k[2],
-                                                                  rules.index(k[3]))):
+        for (f, size, tol, method) in sorted(rows, key=lambda k: (k[1], -k[2],
+                                                                rules.index(k[3]))):
             if f != food:
                 continue
-            got = groups[(f, size, tol, method)]
-            mean = {k: sum(r.get(k, math.nan) for r in got) / len(got) for k in fields}
+            mean = {k: v.get(rows[(f, size, tol, method)], math.nan)
+                    for k, v in means.items()}
             lines.append(f"| {size or 'any'} | {tol:g} % | {method} | {mean['rate']:.2f} | "
                          f"{mean['offset_mean_pct']:+.1f} | {mean['offset_sd_pct']:.1f} | "
                          f"{mean['scatter_sd_pct']:.1f} |")
