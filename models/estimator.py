@@ -167,7 +167,7 @@ class ModelSet:
             if self.physics is not None:
                 extra[:, 0] = swept_volume_patches(h, self.physics.geo)[0]
                 extra[:, 1:3] = self.physics.head_outputs(feat, blocks, centre).double().numpy()
-                if self.physics.surface is not None:
+                if self.physics.reads_surface:
                     extra[:, 3:] = surface_features_patches(h, self.physics.geo)
             parts.append(np.concatenate([raw, extra], 1))
         out = np.concatenate(parts) if parts else np.zeros((0, N_RAW))
@@ -215,7 +215,7 @@ class ModelSet:
             out[idx, :len(maps)] = maps[:, rows, cols].T
         if physics:
             assert self.physics is not None
-            if self.physics.surface is None:
+            if not self.physics.reads_surface:
                 out[:, 4] = swept_volume_at(height_img, us, vs, self.physics.geo)[0]
             else:
                 out[:, 4], _, out[:, 7:] = volume_and_surface_at(height_img, us, vs,

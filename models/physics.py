@@ -4,7 +4,8 @@
     std^2 = aleatoric^2 + epistemic^2 + FLOOR_G^2
 
 - prior(V): `models.prior`, the swept volume above the controller's insertion tip inside the
-  datasheet footprint, saturated at the capacity, times a learned bulk factor.
+  datasheet footprint, saturated at the capacity, times a learned bulk factor and a
+  learned loss on sloping surfaces.
 - r(x): a correction in log space from the RGB-D patch: a `Head` (the paper network's head
   architecture, r bounded to +-R_MAX) on the paper mass network's frozen stem, so it costs
   one head in the dense pass and is dense-exact the same way. Trained on the prior's
@@ -152,6 +153,13 @@ class PhysicsModel:
                    SurfaceNoise.from_dict(meta["surface_noise"]) if "surface_noise" in meta
                    else None)
 
+    @property
+    def reads_surface(self) -> bool:
+        """Whether `predictive` needs the surface features: the noise model reads them, or
+        the prior's slope term does."""
+        return self.surface is not None or any(
+            p.reads_slope for p in (self.params, *self.fold_params))
+
     def noise_level(self, surface: np.ndarray | None, n: int) -> np.ndarray:
         """The relative noise std the noise head scales, per candidate (n of them)."""
         if self.surface is None:
@@ -174,13 +182,15 @@ class PhysicsModel:
     def predictive(self, volume: np.ndarray, r: np.ndarray, q: np.ndarray,
                    surface: np.ndarray | None = None) -> Predictive:
         """Per candidate: swept volume (cm3), correction r, noise head output q, and the
-        surface features (N x 3, read only by a model with `SurfaceNoise`)."""
+        surface features (N x 4, `SURFACE_FEATURES`; read by a model with `SurfaceNoise`
+        and by a prior with a slope term, `reads_surface`)."""
         cap = self.geo.capacity_cm3
         factor = np.exp(self.gate * np.asarray(r, np.float64))
-        prior = self.params.predict(volume, cap)
+        slope = None if surface is None else np.asarray(surface, np.float64)[:, 0]
+        prior = self.params.predict(volume, cap, slope)
         mean = np.maximum(prior * factor, 0.0)
         if len(self.fold_params) >= 2:
-            folds = np.stack([p.predict(volume, cap) for p in self.fold_params]) * factor
+            folds = np.stack([p.predict(volume, cap, slope) for p in self.fold_params]) * factor
             k = len(self.fold_params)
             epi = np.sqrt((k - 1) / k * np.sum((folds - folds.mean(0)) ** 2, axis=0))
         else:

@@ -7,13 +7,17 @@ will use (`decisions.grasp_height` + `insertion_z`: the median of the 5 x 5 px a
 point minus the grasp depth, never below min_z):
 
     V     = sum over the finger footprint of clip(h - z_tip, 0, hold) dA        (cm3)
-    prior = bulk * smin(V, cap_scale * capacity)                                (g)
+    prior = bulk * smin(V, cap_scale * capacity) * exp(-slope_loss * g^2)      (g)
 
 `smin` is a smooth minimum (a soft-plus style log-sum-exp of the two, `SMOOTH` of the
-capacity wide): linear in V well below the capacity, flat at it. `bulk` (g/cm3, the food's
-bulk density times the share the fingers keep) and `cap_scale` are the two learned numbers
-(`PriorParams.fit`, closed form in `bulk` on a grid of `cap_scale` with a log-normal prior
-around the datasheet's 1.0): robust at 20 samples.
+capacity wide): linear in V well below the capacity, flat at it. g is the slope of the
+footprint's best-fit plane (mm per mm, `surface_features_patches`' first column): grains on
+a tilted surface slide off the closing fingers, whichever way it tilts, so the loss is even
+in g and its lowest order is g^2. `bulk` (g/cm3 on a level surface: the food's bulk
+density times the share the fingers keep), `cap_scale` and `slope_loss` are the learned
+numbers (`PriorParams.fit`: closed form in `bulk` on a grid of `cap_scale` with a
+log-normal prior around the datasheet's 1.0 and a grid of `slope_loss` with a normal prior
+around 0): robust at 20 samples. The slope is clipped to the steepest the fit saw.
 
 What the surface under the fingers looks like (`surface_features_patches` /
 `volume_and_surface_at`, the inputs of the noise model `models.physics.SurfaceNoise`): the
@@ -43,6 +47,10 @@ STRIDE_PX = 3           # footprint sample pitch (px): 1/9 of the pixels keeps t
 SMOOTH = 0.08           # width of the smooth minimum as a share of the capacity
 CAP_PRIOR_SIGMA = 0.3   # log-normal prior of cap_scale around 1 (the datasheet)
 CAP_GRID = np.exp(np.linspace(np.log(0.5), np.log(2.0), 41))
+# slope_loss (per (mm/mm)^2) tried, and its normal prior's std around 0: a loss of 1 - e^-1
+# at a slope of 1 (45 degrees) before the data speak; the grid reaches a loss of 95 % there
+SLOPE_GRID = np.arange(-5, 31) / 10.0
+SLOPE_PRIOR_SIGMA = 1.0
 SURFACE_FEATURES = ("slope", "roughness_cm", "floor_share", "wall_share")
 WALL_BAND_MM = 20.0     # how far beyond the footprint a tray wall counts as close
 WALL_LEVEL = 0.9        # a pixel this high (share of the tray depth) is a wall's rim, not food
@@ -250,43 +258,73 @@ def smin(volume: np.ndarray, cap: float | np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PriorParams:
-    """bulk (g per cm3 swept) and cap_scale (capacity = cap_scale * datasheet capacity)."""
+    """bulk (g per cm3 swept on a level surface), cap_scale (capacity = cap_scale * datasheet
+    capacity) and slope_loss (the log-mass lost per (mm/mm)^2 of footprint slope, the slope
+    clipped to slope_max, the steepest the fit saw; 0: a prior fitted without slopes)."""
 
     bulk: float
     cap_scale: float
+    slope_loss: float = 0.0
+    slope_max: float = 0.0
 
-    def predict(self, volume: np.ndarray, capacity_cm3: float) -> np.ndarray:
-        return np.maximum(self.bulk * smin(volume, self.cap_scale * capacity_cm3), 0.0)
+    @property
+    def reads_slope(self) -> bool:
+        return self.slope_loss != 0.0
+
+    def predict(self, volume: np.ndarray, capacity_cm3: float,
+                slope: np.ndarray | None = None) -> np.ndarray:
+        base = np.maximum(self.bulk * smin(volume, self.cap_scale * capacity_cm3), 0.0)
+        if not self.reads_slope:
+            return base
+        if slope is None:
+            raise ValueError("this prior reads the footprint's slope: pass it")
+        g = np.clip(np.asarray(slope, np.float64), 0.0, self.slope_max)
+        return base * np.exp(-self.slope_loss * g ** 2)
 
     def to_dict(self) -> dict:
-        return {"bulk": self.bulk, "cap_scale": self.cap_scale}
+        return {"bulk": self.bulk, "cap_scale": self.cap_scale,
+                "slope_loss": self.slope_loss, "slope_max": self.slope_max}
 
     @classmethod
     def from_dict(cls, data: dict) -> PriorParams:
-        return cls(float(data["bulk"]), float(data["cap_scale"]))
+        return cls(float(data["bulk"]), float(data["cap_scale"]),
+                   float(data.get("slope_loss", 0.0)), float(data.get("slope_max", 0.0)))
 
     @classmethod
-    def fit(cls, volume: np.ndarray, mass: np.ndarray, capacity_cm3: float) -> PriorParams:
-        """Least squares in `bulk` (closed form) for each cap_scale of a grid; the grid point
-        of the highest profile likelihood times the log-normal prior on cap_scale wins."""
-        return cls.fit_scored(volume, mass, capacity_cm3)[0]
+    def fit(cls, volume: np.ndarray, mass: np.ndarray, capacity_cm3: float,
+            slope: np.ndarray | None = None) -> PriorParams:
+        """Least squares in `bulk` (closed form) for each (cap_scale, slope_loss) of the
+        grids; the grid point of the highest profile likelihood times the priors wins.
+        slope None: no slope term (slope_loss 0)."""
+        return cls.fit_scored(volume, mass, capacity_cm3, slope)[0]
 
     @classmethod
-    def fit_scored(cls, volume: np.ndarray, mass: np.ndarray, capacity_cm3: float
-                   ) -> tuple[PriorParams, float]:
-        """`fit` and its score (negative log profile likelihood plus prior; lower is
+    def fit_scored(cls, volume: np.ndarray, mass: np.ndarray, capacity_cm3: float,
+                   slope: np.ndarray | None = None) -> tuple[PriorParams, float]:
+        """`fit` and its score (negative log profile likelihood plus priors; lower is
         better), to compare geometries."""
         v = np.asarray(volume, np.float64)
         m = np.asarray(mass, np.float64)
         n = max(len(m), 1)
-        best: tuple[float, float, float] | None = None
-        for c in CAP_GRID:
-            s = smin(v, c * capacity_cm3)
-            ss = float(s @ s)
-            bulk = max(float(s @ m) / ss, 0.0) if ss > 0 else 0.0
-            sse = float(np.sum((m - bulk * s) ** 2)) + 1e-9
-            score = 0.5 * n * np.log(sse / n) + 0.5 * (np.log(c) / CAP_PRIOR_SIGMA) ** 2
-            if best is None or score < best[0]:
-                best = (score, bulk, float(c))
-        assert best is not None
-        return cls(best[1], best[2]), best[0]
+        base = np.stack([smin(v, c * capacity_cm3) for c in CAP_GRID])      # caps x n
+        if slope is None:
+            losses, g_max = np.zeros(1), 0.0
+            keep = np.ones((1, len(m)))
+        else:
+            g = np.clip(np.asarray(slope, np.float64), 0.0, None)
+            g_max = float(g.max()) if len(g) else 0.0
+            losses = SLOPE_GRID
+            keep = np.exp(-losses[:, None] * g[None, :] ** 2)                # losses x n
+        s = base[:, None, :] * keep[None, :, :]                               # caps x losses x n
+        ss = np.einsum("cln,cln->cl", s, s)
+        sm = np.einsum("cln,n->cl", s, m)
+        bulk = np.where(ss > 0, np.maximum(sm / np.where(ss > 0, ss, 1.0), 0.0), 0.0)
+        sse = (m @ m - 2.0 * bulk * sm + bulk ** 2 * ss).clip(0.0) + 1e-9
+        score = (0.5 * n * np.log(sse / n)
+                 + 0.5 * (np.log(CAP_GRID)[:, None] / CAP_PRIOR_SIGMA) ** 2
+                 + (0.5 * (losses[None, :] / SLOPE_PRIOR_SIGMA) ** 2 if slope is not None
+                    else 0.0))
+        ci, li = np.unravel_index(int(np.argmin(score)), score.shape)
+        loss = float(losses[li])
+        return (cls(float(bulk[ci, li]), float(CAP_GRID[ci]), loss, g_max if loss else 0.0),
+                float(score[ci, li]))

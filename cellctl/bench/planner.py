@@ -77,9 +77,9 @@ def _bundle(path: str | None):
     norm = InputNorm(height_std=8.0)
     models = ModelSet(NetConfig(), norm, replace(norm, clip=5.0), 22.0, 5.0)
     # with the prior + correction model as trained by default: its two heads, the swept
-    # volume and the surface features are scored too
-    models.physics = PhysicsModel(models.cfg, GripperGeometry(), PriorParams(0.4, 1.0),
-                                  [PriorParams(0.4, 1.0)] * 5)
+    # volume, the slope term and the surface features are scored too
+    prior = PriorParams(0.4, 1.0, slope_loss=0.5, slope_max=0.6)
+    models.physics = PhysicsModel(models.cfg, GripperGeometry(), prior, [prior] * 5)
     k = len(SURFACE_FEATURES)
     models.physics.surface = SurfaceNoise((-3.0,) + (0.1,) * k, (0.0,) * k, (1.0,) * k,
                                           (-1e3,) * k, (1e3,) * k)

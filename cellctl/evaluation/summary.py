@@ -42,10 +42,11 @@ def summary_lines(records: list[dict]) -> list[str]:
     lines: list[str] = []
     for food in sorted({k[0] for k in means}):
         methods = [m for m in METHOD_ORDER if any(k[0] == food and k[2] == m for k in means)]
+        ratios = ["best learned / oracle"] + (["p-success / oracle"] if "p-success" in methods
+                                              else [])
         lines += [f"**{food}**", "",
-                  "| size | tol | " + " | ".join(methods)
-                  + " | best learned / oracle | p-success / oracle |",
-                  "|---" * (len(methods) + 4) + "|"]
+                  "| size | tol | " + " | ".join(methods + ratios) + " |",
+                  "|---" * (len(methods) + len(ratios) + 2) + "|"]
         for size in sorted({k[1] for k in means if k[0] == food}):
             for tol in sorted(TOLS, reverse=True):
                 def rate(m: str, food: str = food, size: int = size, tol: float = tol) -> float:
@@ -53,10 +54,11 @@ def summary_lines(records: list[dict]) -> list[str]:
                 learned = [rate(m) for m in LEARNED if not math.isnan(rate(m))]
                 oracle = rate("oracle")
                 best = max(learned) / oracle if learned and oracle > 0 else math.nan
-                ps = rate("p-success") / oracle if oracle > 0 else math.nan
+                cols = [rate(m) for m in methods] + [best]
+                if len(ratios) == 2:
+                    cols.append(rate("p-success") / oracle if oracle > 0 else math.nan)
                 lines.append(f"| {size} | {tol:g} % | "
-                             + " | ".join(f"{rate(m):.2f}" for m in methods)
-                             + f" | {best:.2f} | {ps:.2f} |")
+                             + " | ".join(f"{c:.2f}" for c in cols) + " |")
         lines += ["", below_random_line(means, food), ""]
     return lines
 

@@ -3,9 +3,9 @@
 0. The footprint and hold height the grasps measured (`fit_geometry`: a grid around the
    datasheet, moved only when it pays for itself), which absorbs a gripper that is not
    its datasheet.
-1. The prior's two numbers (bulk, cap_scale) in closed form on every sample, and again with
-   each of k folds left out (the out-of-fold prior of each sample, and the jackknife
-   ensemble behind the epistemic spread).
+1. The prior's three numbers (bulk, cap_scale, slope_loss) in closed form on grids, on every
+   sample, and again with each of k folds left out (the out-of-fold prior of each sample,
+   and the jackknife ensemble behind the epistemic spread).
 2. The correction head on the stem features (all four flips), fitted to the grams with the
    out-of-fold prior as its base, an L2 pull of r towards 0 and early stopping on the
    validation split; then the gate in [0, 1] from the validation split, shrunk by its
@@ -88,15 +88,16 @@ def geometry_from_config(prior_scale: float | tuple[float, float] = 1.0,
                            prior_scale_hold=float(scale[1]))
 
 
-def fit_geometry(height: np.ndarray, mass: np.ndarray, geo: GripperGeometry
-                 ) -> GripperGeometry:
+def fit_geometry(height: np.ndarray, mass: np.ndarray, geo: GripperGeometry,
+                 slope: np.ndarray | None = None) -> GripperGeometry:
     """The gripper's footprint and hold height as the grasps measured them: a real gripper
     is never exactly its datasheet. Each (footprint, hold) scale of a grid around the
     given geometry gets its prior fitted; the best profile likelihood times a log-normal
     prior (sigma GEOMETRY_SIGMA) around the given geometry wins, if it beats the given
     geometry by more than log n (BIC for the two numbers; at 20-50 grasps a chance gain
     would otherwise move a right datasheet). The scales multiply the given ones, so a
-    deliberately wrong prior (prior_scale) is absorbed here."""
+    deliberately wrong prior (prior_scale) is absorbed here. slope: each grasp's footprint
+    slope, for the prior's slope term (None: a prior without one)."""
     best: tuple[float, GripperGeometry] | None = None
     given = float("inf")
     for fs in GEOMETRY_GRID:
@@ -107,7 +108,7 @@ def fit_geometry(height: np.ndarray, mass: np.ndarray, geo: GripperGeometry
                 volume, _ = swept_volume_patches(height, cand)
             except ValueError:      # a footprint wider than the patch: not a candidate
                 continue
-            _, score = PriorParams.fit_scored(volume, mass, cand.capacity_cm3)
+            _, score = PriorParams.fit_scored(volume, mass, cand.capacity_cm3, slope)
             score += 0.5 * ((np.log(fs) / GEOMETRY_SIGMA) ** 2
                             + (np.log(hs) / GEOMETRY_SIGMA) ** 2)
             if fs == 1.0 and hs == 1.0:
@@ -181,18 +182,24 @@ def train_physics(cfg: NetConfig, geo: GripperGeometry, height: np.ndarray, mass
     mass = np.asarray(mass, np.float64)
     n = len(mass)
     given = geo
-    geo = fit_geometry(height, mass, geo)
+    # the slope under the datasheet footprint, also while its scale is being fitted (a
+    # plane's slope barely depends on how wide the footprint is)
+    surface = surface_features_patches(height, geo)
+    geo = fit_geometry(height, mass, geo, surface[:, 0])
+    if geo != given:
+        surface = surface_features_patches(height, geo)
     volume, _tip = swept_volume_patches(height, geo)
+    slope = surface[:, 0]
     cap = geo.capacity_cm3
-    params = PriorParams.fit(volume, mass, cap)
+    params = PriorParams.fit(volume, mass, cap, slope)
     k = max(2, min(k_folds, n // 4))
     folds = fold_split(n, k, rng)
     fold_params, prior_oof = [], np.zeros(n)
     for fold in folds:
         rest = np.setdiff1d(np.arange(n), fold)
-        p = PriorParams.fit(volume[rest], mass[rest], cap)
+        p = PriorParams.fit(volume[rest], mass[rest], cap, slope[rest])
         fold_params.append(p)
-        prior_oof[fold] = p.predict(volume[fold], cap)
+        prior_oof[fold] = p.predict(volume[fold], cap, slope[fold])
     model = PhysicsModel(cfg, geo, params, fold_params)
     std = float(max(mass.std(), 0.5))
 
@@ -229,10 +236,8 @@ def train_physics(cfg: NetConfig, geo: GripperGeometry, height: np.ndarray, mass
     signed = (mass - prior_oof) / (prior_oof + M0_G)
     rel = np.abs(signed)
     model.noise_scale = float(max(rel.mean(), 1e-3))
-    surface = None
     level = np.full(n, model.noise_scale)      # the head's target is |e| over this level
     if surface_noise:
-        surface = surface_features_patches(height, geo)
         model.surface = fit_surface_noise(surface, signed)
         level = np.maximum(model.surface.rel_std(surface) / ABS_TO_STD, 1e-3)
     noise_target = torch.from_numpy((rel / level).astype(np.float32))
@@ -266,6 +271,7 @@ def train_physics(cfg: NetConfig, geo: GripperGeometry, height: np.ndarray, mass
                                     * model.calib, 1.0, 20.0))
     model.eval()
     metrics = {"prior_bulk_g_cm3": params.bulk, "prior_cap_scale": params.cap_scale,
+               "prior_slope_loss": params.slope_loss,
                "correction_gate": model.gate, "noise_calibration": model.calib,
                "prior_oof_mae_g": float(np.mean(np.abs(prior_oof - mass))),
                "gate_val_mae_g": {str(g): e for g, e in gate_err.items()},
@@ -274,7 +280,8 @@ def train_physics(cfg: NetConfig, geo: GripperGeometry, height: np.ndarray, mass
                "abs_to_std": ABS_TO_STD}
     if model.surface is not None:
         metrics["surface_noise_coef"] = list(model.surface.coef)
-    log.info("prior + correction: bulk %.3f g/cm3, capacity x %.2f, gate %.2f, out-of-fold "
-             "prior MAE %.2f g", params.bulk, params.cap_scale, model.gate,
+    log.info("prior + correction: bulk %.3f g/cm3, capacity x %.2f, slope loss %.1f per "
+             "(mm/mm)^2, gate %.2f, out-of-fold prior MAE %.2f g", params.bulk,
+             params.cap_scale, params.slope_loss, model.gate,
              metrics["prior_oof_mae_g"])
     return model, curves, metrics

@@ -19,6 +19,11 @@ def test_the_best_learned_rule_is_divided_by_the_oracle_on_the_same_trays():
     row = next(line for line in summary_lines(records) if line.startswith("| 20 | 10 %"))
     # random 0.2, baseline 0.3, p-success 0.6, oracle 0.8: best learned / oracle = 0.75
     assert row == "| 20 | 10 % | 0.20 | 0.30 | 0.60 | 0.80 | 0.75 | 0.75 |"
+    # records without p-success (e.g. the paper's rules alone): no column of NaNs for it
+    paper = [r for r in records if r["method"] != "p-success"]
+    lines = summary_lines(paper)
+    assert "| size | tol | random | baseline | oracle | best learned / oracle |" in lines
+    assert "| 20 | 10 % | 0.20 | 0.30 | 0.80 | 0.38 |" in lines
 
 
 def test_it_names_every_learned_rule_that_fell_below_random():

@@ -177,15 +177,16 @@ def test_colormap_networks_score_per_patch_only(scene):
                                ms.patch_scores_at(rgb, height, u, v).mass)
 
 
-def _with_physics(ms: ModelSet, surface: bool = False) -> ModelSet:
+def _with_physics(ms: ModelSet, surface: bool = False, slope: float = 0.0) -> ModelSet:
     from models.physics import PhysicsModel, SurfaceNoise
     from models.prior import GripperGeometry, PriorParams
 
     noise = SurfaceNoise((-3.0, 0.2, 0.1, 0.3, 0.3), (0.3, 0.5, 0.4, 0.05),
                          (0.2, 0.3, 0.4, 0.1), (0.0,) * 4, (1.5, 3.0, 1.0, 1.0)) \
         if surface else None
-    ms.physics = PhysicsModel(ms.cfg, GripperGeometry(), PriorParams(0.4, 1.0),
-                              [PriorParams(0.38, 1.1), PriorParams(0.42, 0.9)], gate=1.0,
+    ms.physics = PhysicsModel(ms.cfg, GripperGeometry(), PriorParams(0.4, 1.0, slope, 2.0),
+                              [PriorParams(0.38, 1.1, slope * 0.8, 2.0),
+                               PriorParams(0.42, 0.9, slope * 1.2, 2.0)], gate=1.0,
                               surface=noise)
     with torch.no_grad():
         for head in ms.physics.modules():
@@ -194,11 +195,12 @@ def _with_physics(ms: ModelSet, surface: bool = False) -> ModelSet:
     return ms.eval()
 
 
-@pytest.mark.parametrize("surface", [False, True], ids=["one-noise-level", "surface-noise"])
-def test_dense_equals_patch_for_the_prior_and_correction_model(scene, surface):
+@pytest.mark.parametrize(("surface", "slope"), [(False, 0.0), (False, 1.5), (True, 1.5)],
+                         ids=["one-noise-level", "slope-prior", "surface-noise"])
+def test_dense_equals_patch_for_the_prior_and_correction_model(scene, surface, slope):
     rgb, height, corners = scene
     cands = paper_grid(corners, 35)
-    ms = _with_physics(_models(seed=6), surface)
+    ms = _with_physics(_models(seed=6), surface, slope)
     dense = ms.dense_scores(rgb, height, cands.u, cands.v)
     patch = ms.patch_scores_at(rgb, height, cands.u, cands.v)
     _assert_equal(dense, patch)
@@ -208,6 +210,11 @@ def test_dense_equals_patch_for_the_prior_and_correction_model(scene, surface):
         np.testing.assert_allclose(da, db, atol=1e-4, rtol=0, err_msg=key)
     assert np.all(dense.pred_mean >= 0) and np.all(dense.mass >= 0)
     assert not np.allclose(dense.pred_mean, dense.prior)     # the correction acts
+    if slope:       # the prior reads the footprint's slope: the same volume, less mass
+        flat = _with_physics(_models(seed=6), surface, 0.0)
+        level = flat.dense_scores(rgb, height, cands.u, cands.v)
+        assert np.all(dense.prior <= level.prior + 1e-9)
+        assert np.any(dense.prior < 0.99 * level.prior)
     if surface:     # the noise level follows the surface: not one relative level
         rel = dense.pred_std / (dense.pred_mean + 1.0)
         assert np.std(rel) / np.mean(rel) > 0.05

@@ -135,6 +135,30 @@ def test_the_prior_fit_recovers_bulk_and_capacity_from_20_samples():
     assert np.all(p.predict(np.array([0.0, -5.0, 1e4]), 140.0) >= 0)
 
 
+def test_the_prior_fit_recovers_the_slope_loss_and_a_level_food_keeps_none():
+    rng = np.random.default_rng(2)
+    v = rng.uniform(10, 160, 50)
+    g = rng.uniform(0.0, 0.7, 50)
+    noise = np.exp(rng.normal(0, 0.03, 50))
+    m = 0.45 * smin(v, 140.0) * np.exp(-0.8 * g ** 2) * noise
+    p = PriorParams.fit(v, m, 140.0, g)
+    assert p.slope_loss == pytest.approx(0.8, abs=0.2) and p.bulk == pytest.approx(0.45, rel=0.05)
+    assert p.slope_max == pytest.approx(g.max())
+    # a food that loses nothing on a slope: the prior's pull keeps the loss near 0
+    level = PriorParams.fit(v, 0.45 * smin(v, 140.0) * noise, 140.0, g)
+    assert abs(level.slope_loss) <= 0.2
+    # steeper than any training grasp: the loss stops growing at the steepest seen
+    steep = p.predict(np.array([80.0, 80.0]), 140.0, np.array([g.max(), 3.0]))
+    assert steep[0] == pytest.approx(steep[1])
+    with pytest.raises(ValueError, match="slope"):
+        p.predict(np.array([80.0]), 140.0)
+    # without slopes: the two-number prior, and a bundle's params from before the term
+    assert PriorParams.fit(v, m, 140.0).slope_loss == 0.0
+    old = PriorParams.from_dict({"bulk": 0.4, "cap_scale": 1.0})
+    assert not old.reads_slope and old.predict(np.array([50.0]), 140.0)[0] > 0
+    assert PriorParams.from_dict(p.to_dict()) == p
+
+
 def test_the_predictive_mean_is_never_negative_and_the_intervals_cover():
     model = PhysicsModel(NetConfig(), GripperGeometry(), PriorParams(0.4, 1.0),
                          [PriorParams(0.39, 1.0), PriorParams(0.41, 0.9)], gate=1.0)
