@@ -23,7 +23,11 @@ import torch
 
 from models.estimator import ModelSet
 
-FORMAT = 2   # 2: the height channel is absolute (made relative in the network)
+# 2: the height channel is absolute (made relative in the network); 3: the physics prior
+# may carry a slope loss (`models.prior.PriorParams`), which a reader of format 2 would
+# drop without a word. A format-2 bundle reads as a prior without one.
+FORMAT = 3
+READABLE_FORMATS = (2, 3)
 META_FILE = "bundle.json"
 WEIGHTS_FILE = "weights.pt"
 
@@ -82,8 +86,10 @@ def load_bundle(path: str | Path) -> Bundle:
     for key in ("format", "food", "version", "models"):
         if key not in meta:
             raise BundleError(f"{meta_path} has no field {key!r}")
-    if meta["format"] != FORMAT:
-        raise BundleError(f"{meta_path}: bundle format {meta['format']} is not {FORMAT}")
+    if meta["format"] not in READABLE_FORMATS:
+        raise BundleError(f"{meta_path}: bundle format {meta['format']} is not one of "
+                          f"{', '.join(map(str, READABLE_FORMATS))} (this cellctl writes "
+                          f"{FORMAT})")
     try:
         state = torch.load(path / WEIGHTS_FILE, map_location="cpu", weights_only=True)
         models = ModelSet.from_meta(meta["models"], state)

@@ -10,7 +10,7 @@ import pytest
 
 from cellctl.training.synthetic import synthetic_patches
 from cellctl.vision.inputs import InputNorm
-from models.bundle import BundleError, load_bundle, save_bundle
+from models.bundle import FORMAT, BundleError, load_bundle, save_bundle
 from models.estimator import ModelSet
 from models.fcn import NetConfig
 
@@ -50,3 +50,12 @@ def test_broken_bundles_say_what_is_wrong(tmp_path):
     (path / "bundle.json").write_text(json.dumps(meta))
     with pytest.raises(BundleError, match="weights do not fit"):
         load_bundle(path)
+    meta["models"]["net"]["c1"] = NetConfig().c1
+    for old, ok in ((2, True), (1, False), (FORMAT + 1, False)):
+        meta["format"] = old
+        (path / "bundle.json").write_text(json.dumps(meta))
+        if ok:       # a format-2 bundle: a prior without a slope term, read as one
+            assert load_bundle(path).food == "rice"
+        else:
+            with pytest.raises(BundleError, match=f"bundle format {old} is not one of"):
+                load_bundle(path)
