@@ -1,0 +1,1 @@
+"""Development food profiles (tuning and checks, never reported as results). Data only."""
