@@ -322,8 +322,7 @@ class PriorParams:
         sse = (m @ m - 2.0 * bulk * sm + bulk ** 2 * ss).clip(0.0) + 1e-9
         score = (0.5 * n * np.log(sse / n)
                  + 0.5 * (np.log(CAP_GRID)[:, None] / CAP_PRIOR_SIGMA) ** 2
-                 + (0.5 * (losses[None, :] / SLOPE_PRIOR_SIGMA) ** 2 if slope is not None
-                    else 0.0))
+                 + 0.5 * (losses[None, :] / SLOPE_PRIOR_SIGMA) ** 2)
         ci, li = np.unravel_index(int(np.argmin(score)), score.shape)
         loss = float(losses[li])
         return (cls(float(bulk[ci, li]), float(CAP_GRID[ci]), loss, g_max if loss else 0.0),
