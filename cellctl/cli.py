@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
 
 from cellctl.logs import setup_logging
@@ -82,6 +83,14 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except (ValueError, OSError) as exc:
+        # what a user can cause (a missing file, a store without the samples asked for, a
+        # broken profile or bundle: the project's errors are ValueErrors) is answered in
+        # one line and exit code 2 (as the subcommands' own refusals), never with a
+        # traceback; -v logs the traceback too
+        logging.getLogger("cellctl").debug("%s failed", top.command, exc_info=True)
+        print(f"cellctl {top.command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

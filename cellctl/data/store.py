@@ -72,8 +72,9 @@ COLUMNS = ("utime", "food", "mode", "run_id", "cycle", "pick_tray", "x_mm", "y_m
            "patch_rgb_png", "patch_height")
 
 
-class StoreError(RuntimeError):
-    """A sample that cannot be stored, or a store that cannot be used; the message says why."""
+class StoreError(ValueError):
+    """A sample that cannot be stored, or a store that cannot be used; the message says why
+    (a ValueError: what a user hands over, so `cellctl` answers it in one line)."""
 
 
 @dataclass
@@ -169,12 +170,16 @@ class SampleStore:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._db = sqlite3.connect(str(self.path), timeout=timeout_s, isolation_level=None)
         self._db.row_factory = sqlite3.Row
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=FULL")
-        self._db.execute("PRAGMA foreign_keys=ON")
-        self._db.executescript(SCHEMA)
-        self._db.execute("INSERT OR IGNORE INTO meta (key, value) VALUES ('schema_version', ?)",
-                         (str(SCHEMA_VERSION),))
+        try:
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.execute("PRAGMA foreign_keys=ON")
+            self._db.executescript(SCHEMA)
+            self._db.execute("INSERT OR IGNORE INTO meta (key, value) VALUES "
+                             "('schema_version', ?)", (str(SCHEMA_VERSION),))
+        except sqlite3.DatabaseError as exc:    # not SQLite, or another program's database
+            self._db.close()
+            raise StoreError(f"{self.path} is not a usable sample store ({exc})") from exc
 
     def add(self, sample: Sample) -> int:
         """Store one sample durably and return its id; the same (run_id, cycle) again
