@@ -9,7 +9,8 @@ twice, in their search windows and in the whole frame (`cellctl.vision.aruco`). 
 medians are the figures (`step_ms_median`, `render_ms_median`, `markers_window_ms_median`,
 `markers_whole_ms_median`); the process's CPU time and the load average are
 printed beside them, since on a shared machine the wall clock mostly measures the other
-users."""
+users. `--profile` then runs as many cycles again under cProfile and prints where their
+time goes, by part of the product (`cellctl.bench.parts`; not in the timed figures)."""
 
 from __future__ import annotations
 
@@ -29,9 +30,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--renders", type=int, default=30, help="camera renders to time")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", metavar="FILE", help="write the figures as JSON here")
+    parser.add_argument("--profile", action="store_true",
+                        help="then as many cycles again under cProfile: the share of each "
+                             "part of the product")
 
 
-def measure(food_name: str, steps: int, renders: int, seed: int = 0) -> dict:
+def measure(food_name: str, steps: int, renders: int, seed: int = 0,
+            profile: bool = False) -> dict:
     from cellctl.sim.devices.inprocess import InProcessCell
     from cellctl.vision.aruco import detect_expected, detect_markers
 
@@ -59,9 +64,11 @@ def measure(food_name: str, steps: int, renders: int, seed: int = 0) -> dict:
             t0 = time.perf_counter()
             detect_markers(frame.rgb, cell.geometry.aruco_dictionary)
             whole_ms.append((time.perf_counter() - t0) * 1000.0)
+        parts = _profiled(cell, steps) if profile else []
     finally:
         cell.close()
     return {
+        "profile_shares": dict(parts),
         "step_ms_median": float(np.median(step_ms)),
         "render_ms_median": float(np.median(render_ms)),
         "step_ms_p95": float(np.percentile(step_ms, 95)),
@@ -80,8 +87,23 @@ def measure(food_name: str, steps: int, renders: int, seed: int = 0) -> dict:
     }
 
 
+def _profiled(cell, steps: int) -> list[tuple[str, float]]:
+    """Shares of `steps` more collect cycles' time (main thread, cProfile's wall clock)."""
+    import cProfile
+
+    from cellctl.bench.parts import shares
+
+    profile = cProfile.Profile()
+    profile.enable()
+    try:
+        cell.collect(steps)
+    finally:
+        profile.disable()
+    return shares(profile)
+
+
 def run(args: argparse.Namespace) -> int:
-    figures = measure(args.food, args.steps, args.renders, args.seed)
+    figures = measure(args.food, args.steps, args.renders, args.seed, args.profile)
     print(f"controller cycle in process: median {figures['step_ms_median']:.1f} ms "
           f"(p95 {figures['step_ms_p95']:.1f} ms, {figures['cycles_per_s']:.2f} cycles/s, "
           f"{figures['cell_s_per_cycle']:.1f} s of cell time each) over {args.steps} "
@@ -94,6 +116,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"CPU time (process): cycle {figures['step_cpu_ms_median']:.1f} ms, render "
           f"{figures['render_cpu_ms_median']:.2f} ms; load average "
           f"{figures['load_average_1min']:.1f} on {os.cpu_count()} cores")
+    if figures["profile_shares"]:
+        print(f"where {args.steps} more cycles' time goes (cProfile on the loop's thread, "
+              "so not the sample writer's commits; a C function counts for its Python "
+              "callers):")
+        for part, share in figures["profile_shares"].items():
+            if share >= 0.0005:
+                print(f"  {share * 100:5.1f} %  {part}")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(figures, fh, indent=2)
