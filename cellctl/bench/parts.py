@@ -23,12 +23,13 @@ PARTS: tuple[tuple[str, str], ...] = (
     ("/transitions/", "controller FSM, decisions and device proxies"),
     ("cellctl/planner/", "planner"),
     ("/models/", "planner"),
+    ("/torch/", "planner"),               # only the planner's networks use torch
     ("cellctl/data/", "sample store"),
     ("cellctl/bus/", "LCM bus and messages"),
     ("cellctl/msgs/", "LCM bus and messages"),
     ("/lcm/", "LCM bus and messages"),
 )
-OTHER = "other Python (stdlib, numpy wrappers, logging)"
+OTHER = "other Python (stdlib, numpy's wrappers, logging, waits on locks)"
 
 
 def part_of(filename: str) -> str:

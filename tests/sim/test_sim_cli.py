@@ -47,3 +47,29 @@ def test_bench_writes_its_figures(tmp_path):
     figures = json.loads(out.read_text())
     assert figures["step_ms_median"] > 0 and figures["render_ms_median"] > 0
     assert figures["markers_window_ms_median"] > 0 and figures["markers_whole_ms_median"] > 0
+
+
+def test_bench_times_served_cycles_of_a_bundle_and_profiles_them(tmp_path, capsys):
+    from dataclasses import replace
+
+    from cellctl.vision.inputs import InputNorm
+    from models.bundle import save_bundle
+    from models.estimator import ModelSet
+    from models.fcn import NetConfig
+
+    norm = InputNorm(height_mean=0.0, height_std=8.0)
+    models = ModelSet(NetConfig(), norm, replace(norm, clip=5.0), 22.0, 5.0).eval()
+    bundle = save_bundle(tmp_path / "coffee-1", models,
+                         {"food": "coffee", "version": "coffee-test",
+                          "mass_range_g": [5.0, 40.0]})
+    out = tmp_path / "bench.json"
+    assert main(["bench", "sim", "--food", "coffee", "--steps", "2", "--renders", "1",
+                 "--bundle", str(bundle), "--rule", "rnd", "--profile",
+                 "--json", str(out)]) == 0
+    figures = json.loads(out.read_text())
+    assert figures["cycle"] == "serve rnd 22 g at 10 %" and figures["step_ms_median"] > 0
+    shares = figures["profile_shares"]
+    assert sum(shares.values()) > 0.999 and shares["planner"] > 0
+    assert "serve rnd 22 g" in capsys.readouterr().out
+    assert main(["bench", "sim", "--food", "rice", "--bundle", str(bundle)]) == 2
+    assert "is for coffee, not rice" in capsys.readouterr().err
