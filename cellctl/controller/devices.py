@@ -281,8 +281,8 @@ class Gripper(_Heard):
 
 
 class Camera:
-    def __init__(self, bus: Bus, clock: Clock, seq: SeqCounter) -> None:
-        self.bus, self.clock, self.seq = bus, clock, seq
+    def __init__(self, bus: Bus, clock: Clock, seq: SeqCounter, key: str = "") -> None:
+        self.bus, self.clock, self.seq, self.key = bus, clock, seq, key
         self.frames: dict[int, Frame] = {}
         bus.subscribe(ch.CAMERA_FRAME, rgbd_frame_t, self._on_frame)
         self._wanted: set[int] = set()
@@ -302,13 +302,13 @@ class Camera:
         def send() -> None:
             msg = camera_trigger_t()
             msg.utime = self.clock.utime()
-            msg.request_id = self.seq()
+            msg.seq = msg.request_id = self.seq()
             msg.rgb_compression = rgb_compression
             msg.depth_compression = depth_compression
             self.frames.clear()
             self._wanted = {msg.request_id}
             ids.append(msg.request_id)
-            self.bus.publish(ch.CAMERA_TRIGGER, msg)
+            self.bus.publish(ch.CAMERA_TRIGGER, signing.sign(msg, self.key))
 
         def check() -> tuple[str, str]:
             if ids and ids[-1] in self.frames:
@@ -437,6 +437,6 @@ class Devices:
         self.seq = SeqCounter(clock)
         self.gantry = Gantry(bus, clock, self.seq, key)
         self.gripper = Gripper(bus, clock, self.seq, key)
-        self.camera = Camera(bus, clock, self.seq)
+        self.camera = Camera(bus, clock, self.seq, key)
         self.planner = Planner(bus, clock, self.seq)
         self.scales = Scales(bus, clock)

@@ -8,16 +8,23 @@ from io import BytesIO
 import struct
 
 class camera_trigger_t(object):
-    """ Ask the camera bridge for one frame; the frame comes back with frame_id = request_id. """
+    """
+    Ask the camera bridge for one frame; the frame comes back with frame_id = request_id.
+    signature: HMAC-SHA256 of this message encoded with signature empty, under the site key
+    (cellctl/bus/signing.py); required when a key is set, so that only the controller makes
+    the camera capture (a flood of foreign triggers would push its own out of the queue).
+    """
 
-    __slots__ = ["utime", "request_id", "rgb_compression", "depth_compression"]
+    __slots__ = ["utime", "seq", "request_id", "rgb_compression", "depth_compression", "signature"]
 
-    __typenames__ = ["int64_t", "int64_t", "int8_t", "int8_t"]
+    __typenames__ = ["int64_t", "int64_t", "int64_t", "int8_t", "int8_t", "string"]
 
-    __dimensions__ = [None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, None]
 
     def __init__(self):
         self.utime = 0
+        """ LCM Type: int64_t """
+        self.seq = 0
         """ LCM Type: int64_t """
         self.request_id = 0
         """ LCM Type: int64_t """
@@ -29,6 +36,8 @@ class camera_trigger_t(object):
         LCM Type: int8_t
         """
 
+        self.signature = ""
+        """ LCM Type: string """
 
     def encode(self):
         buf = BytesIO()
@@ -37,7 +46,11 @@ class camera_trigger_t(object):
         return buf.getvalue()
 
     def _encode_one(self, buf):
-        buf.write(struct.pack(">qqbb", self.utime, self.request_id, self.rgb_compression, self.depth_compression))
+        buf.write(struct.pack(">qqqbb", self.utime, self.seq, self.request_id, self.rgb_compression, self.depth_compression))
+        __signature_encoded = self.signature.encode('utf-8')
+        buf.write(struct.pack('>I', len(__signature_encoded)+1))
+        buf.write(__signature_encoded)
+        buf.write(b"\0")
 
     @staticmethod
     def decode(data: bytes):
@@ -52,13 +65,15 @@ class camera_trigger_t(object):
     @staticmethod
     def _decode_one(buf):
         self = camera_trigger_t()
-        self.utime, self.request_id, self.rgb_compression, self.depth_compression = struct.unpack(">qqbb", buf.read(18))
+        self.utime, self.seq, self.request_id, self.rgb_compression, self.depth_compression = struct.unpack(">qqqbb", buf.read(26))
+        __signature_len = struct.unpack('>I', buf.read(4))[0]
+        self.signature = buf.read(__signature_len)[:-1].decode('utf-8', 'replace')
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if camera_trigger_t in parents: return 0
-        tmphash = (0x888bfa8d8c2c6094) & 0xffffffffffffffff
+        tmphash = (0x222e0dcac31b146) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

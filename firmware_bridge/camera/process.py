@@ -2,7 +2,9 @@
 
 Each `camera_trigger_t` on CAMERA_TRIGGER gets one `rgbd_frame_t` on CAMERA_FRAME with
 frame_id = request_id, compressed as the trigger asks (`cellctl.vision.frames`). A
-trigger asking for an impossible compression is rejected with its reason; a capture
+trigger goes through the bridges' gate first (`firmware_bridge.authority`: signed with the
+site key and fresh, so that only the controller makes the camera capture); one that is
+not, or that asks for an impossible compression, is rejected with its reason; a capture
 that fails is reported in the health message and the camera is reopened; a frame whose
 depth is mostly missing goes out (the controller decides) but degrades health.
 """
@@ -25,7 +27,9 @@ from cellctl.config.cell import load_cell
 from cellctl.msgs import camera_trigger_t, device_health_t, rgbd_frame_t
 from cellctl.notify import SystemdNotifier
 from cellctl.vision.frames import FrameError, encode_frame
+from firmware_bridge.authority import CommandGate, add_key_argument, key_from_args
 from firmware_bridge.camera.backend import CameraBackend, CameraError, make_backend
+from firmware_bridge.freshness import FreshCommands, add_window_argument
 
 log = logging.getLogger("camera")
 
@@ -37,8 +41,11 @@ REOPEN_PERIOD_S = 1.0
 
 class CameraBridge:
     def __init__(self, bus: Bus, backend: CameraBackend, timeout_s: float = 2.0,
-                 process: str = "camera") -> None:
+                 process: str = "camera", key: str = "",
+                 fresh: FreshCommands | None = None) -> None:
         self.bus = bus
+        self.gate = CommandGate("camera", key, fresh)
+        self.refused = 0
         self.backend = backend
         self.timeout_s = timeout_s
         self.health = Heartbeat(bus, process, device=backend.name)
@@ -52,6 +59,11 @@ class CameraBridge:
         bus.subscribe(ch.CAMERA_TRIGGER, camera_trigger_t, self._on_trigger)
 
     def _on_trigger(self, channel: str, msg: camera_trigger_t) -> None:
+        unfit = self.gate.admit(msg)
+        if unfit:
+            self.refused += 1
+            self.bus.reject(channel, f"refused trigger {msg.request_id} seq {msg.seq}: {unfit}")
+            return
         if msg.rgb_compression not in COMPRESSIONS:
             self.bus.reject(channel, f"request {msg.request_id}: unknown rgb compression "
                                      f"{msg.rgb_compression}")
@@ -138,6 +150,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for a frame")
     parser.add_argument("--serial", default="", help="realsense: the camera's serial number")
     parser.add_argument("--cell-file", default="", help="realsense: cell file with [camera]")
+    add_key_argument(parser)
+    add_window_argument(parser)
 
 
 def _realsense_options(args: argparse.Namespace) -> dict[str, object]:
@@ -152,7 +166,8 @@ def run(args: argparse.Namespace) -> int:
     options: dict[str, object] = ({"bus": bus} if args.backend == "sim"
                                   else _realsense_options(args))
     bridge = CameraBridge(bus, make_backend(args.backend, **options),
-                          timeout_s=args.timeout if math.isfinite(args.timeout) else 2.0)
+                          timeout_s=args.timeout if math.isfinite(args.timeout) else 2.0,
+                          key=key_from_args(args), fresh=FreshCommands(args.command_window_s))
     running = True
 
     def on_signal(*_: object) -> None:

@@ -7,6 +7,8 @@ import pytest
 
 from cellctl.bus import Bus
 from cellctl.bus import channels as ch
+from cellctl.bus.health import utime_now
+from cellctl.bus.signing import sign
 from cellctl.msgs import camera_trigger_t, device_health_t, rgbd_frame_t
 from cellctl.sim.emulators.camera_server import CameraServer
 from cellctl.vision.frames import Frame, decode_frame
@@ -25,10 +27,13 @@ def fake_render(frame_id: int, utime: int) -> Frame:
 
 
 class Rig:
-    def __init__(self) -> None:
+    def __init__(self, key: str = "") -> None:
         self.bus = Bus("memq://")
+        self.key = key
+        self.seq = 0
         self.server = CameraServer(self.bus, fake_render)
-        self.bridge = CameraBridge(self.bus, SimCameraBackend(self.bus), timeout_s=0.3)
+        self.bridge = CameraBridge(self.bus, SimCameraBackend(self.bus), timeout_s=0.3,
+                                   key=key)
         self.frames: list[rgbd_frame_t] = []
         self.bus.subscribe(ch.CAMERA_FRAME, rgbd_frame_t, lambda _c, m: self.frames.append(m))
         # the simulator serves from its own loop; here, whenever the bus is spun
@@ -41,11 +46,16 @@ class Rig:
 
         self.bus.handle = handle  # type: ignore[method-assign]
 
-    def trigger(self, request_id: int, rgb: int = 0, depth: int = 0) -> None:
+    def trigger(self, request_id: int, rgb: int = 0, depth: int = 0, key: str | None = None,
+                utime: int | None = None) -> camera_trigger_t:
+        self.seq += 1
         t = camera_trigger_t()
+        t.utime, t.seq = utime_now() if utime is None else utime, self.seq
         t.request_id, t.rgb_compression, t.depth_compression = request_id, rgb, depth
+        t = sign(t, self.key if key is None else key)
         self.bus.publish(ch.CAMERA_TRIGGER, t)
         self.bus.drain()
+        return t
 
     def step(self, n: int = 3) -> None:
         for _ in range(n):
@@ -70,6 +80,22 @@ def test_trigger_gives_one_frame_with_the_request_id(rgb, depth):
     assert np.isnan(frame.depth_mm[6, 6]) and frame.depth_mm[30, 30] == pytest.approx(800.0)
     if rgb != rgbd_frame_t.COMPRESSION_JPEG:
         assert np.array_equal(frame.rgb, fake_render(0, 0).rgb)
+
+
+def test_with_a_key_only_signed_fresh_triggers_make_the_camera_capture():
+    """A flood of foreign triggers would push the controller's own out of the queue of
+    four: with the site key set, they are refused before they are queued."""
+    rig = Rig(key="site-secret")
+    for i in range(10):
+        rig.trigger(100 + i, key="")                      # unsigned
+    rig.trigger(200, key="guessed")                       # another key
+    rig.trigger(300, utime=utime_now() - 60_000_000)      # signed, a minute old
+    ours = rig.trigger(7)
+    rig.bus.publish(ch.CAMERA_TRIGGER, ours)              # the same trigger replayed
+    rig.bus.drain()
+    rig.step()
+    assert [m.frame_id for m in rig.frames] == [7]
+    assert rig.bridge.refused == 13 and rig.bus.rejected == 13
 
 
 def test_bad_compression_is_rejected_with_a_reason():

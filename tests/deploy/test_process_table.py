@@ -71,14 +71,14 @@ def test_garbled_toml_is_a_table_error(tmp_path):
 
 
 def test_the_bridges_read_the_key_from_the_variable_the_controller_reads():
-    """One key name: every bridge that moves or actuates something is told, by the table
+    """One key name: every bridge that moves, actuates or captures something is told, by the table
     that both systemd and the launcher use, to read the variable named in controller.toml."""
     from cellctl.controller.config import load_controller
     from cellctl.deploy.systemd import OPTIONAL_SETTINGS
 
     key_env = load_controller().key_env
     table = load_table()
-    for name in ("scale", "gripper", "gantry"):
+    for name in ("scale", "gripper", "gantry", "camera"):
         command = list(table.processes[name].command)
         assert "--key-env" in command, f"{name} is not told which variable holds the key"
         assert command[command.index("--key-env") + 1] == key_env, name

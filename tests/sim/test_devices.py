@@ -73,6 +73,12 @@ class Bench:
         self.bus.publish(ch.GANTRY_COMMAND, sign(msg, self.key if key is None else key))
         return self.seq
 
+    def trigger(self, request_id: int, key: str | None = None) -> None:
+        self.seq += 1
+        msg = camera_trigger_t()
+        msg.utime, msg.seq, msg.request_id = self.clock.utime(), self.seq, request_id
+        self.bus.publish(ch.CAMERA_TRIGGER, sign(msg, self.key if key is None else key))
+
     def gripper(self, command: int, key: str | None = None) -> int:
         self.seq += 1
         msg = gripper_command_t()
@@ -143,13 +149,21 @@ def test_gripper_grasps_at_the_tool_tip_and_releases_over_the_other_tray():
 
 def test_camera_answers_a_trigger_with_the_plants_frame():
     b = Bench()
-    trigger = camera_trigger_t()
-    trigger.request_id, trigger.rgb_compression, trigger.depth_compression = 42, 0, 0
-    b.bus.publish(ch.CAMERA_TRIGGER, trigger)
+    b.trigger(42)
     b.run(0.2)
     ((_, msg),) = b.heard[ch.CAMERA_FRAME]
     frame = decode_frame(msg)
     assert msg.frame_id == 42 and frame.shape == b.plant.sim.render().shape
+
+
+def test_with_a_key_the_camera_captures_only_for_signed_fresh_triggers():
+    b = Bench(key="site-secret")
+    b.trigger(1, key="")                       # unsigned: anyone on the bus
+    b.trigger(2, key="guessed")                # signed with another key
+    b.trigger(3)                               # the controller's
+    b.run(0.2)
+    assert [m.frame_id for _, m in b.heard[ch.CAMERA_FRAME]] == [3]
+    assert b.cell.camera.refused == 2
 
 
 def test_the_loop_jumps_from_event_to_event():

@@ -237,6 +237,7 @@ def test_camera_frames_through_the_camera_bridge(cell):
     camera = CameraBridge(cell.bus, SimCameraBackend(cell.bus), timeout_s=5.0)
     trigger = camera_trigger_t()
     trigger.request_id, trigger.rgb_compression = 9, rgbd_frame_t.COMPRESSION_PNG
+    trigger.utime, trigger.seq = utime_now(), 1
     cell.bus.publish(ch.CAMERA_TRIGGER, trigger)
     cell.bus.drain()
     for _ in range(3):

@@ -1,6 +1,6 @@
-"""The RGB-D camera as the camera bridge serves it: one `rgbd_frame_t` per `camera_trigger_t`,
-rendered by the plant and encoded with `cellctl.vision.frames` as the trigger asks, after the
-capture latency."""
+"""The RGB-D camera as the camera bridge serves it: one `rgbd_frame_t` per `camera_trigger_t`
+that passes the bridges' gate (signed, fresh), rendered by the plant and encoded with
+`cellctl.vision.frames` as the trigger asks, after the capture latency."""
 
 from __future__ import annotations
 
@@ -22,8 +22,8 @@ class SimCamera(SimDevice):
     name = "camera"
     period_s = math.inf      # no steady status: frames come on trigger
 
-    def __init__(self, bus, plant: Plant, perfect_depth: bool = False) -> None:
-        super().__init__(bus, plant)
+    def __init__(self, bus, plant: Plant, perfect_depth: bool = False, key: str = "") -> None:
+        super().__init__(bus, plant, key)
         # perfect_depth: the stereo holes of the plant's camera filled before sending (a
         # test double for scripted tests that pin the state sequence, where only the fault
         # script makes holes); never in the evaluation
@@ -38,6 +38,11 @@ class SimCamera(SimDevice):
         count = self.faults.count_op(self.name, "trigger")
         rule = self.faults.op_fault(self.name, "trigger", count)
         if rule is not None and rule.fault == "silent":
+            return
+        unfit = self.gate.admit(msg)
+        if unfit:
+            self.refused += 1
+            self.bus.reject(channel, f"refused trigger {msg.request_id} seq {msg.seq}: {unfit}")
             return
         if msg.depth_compression not in (0, 1, 3) or msg.rgb_compression not in (0, 1, 2, 3):
             self.bus.reject(channel, f"trigger {msg.request_id}: unknown compression "

@@ -36,7 +36,8 @@ class DeviceCell:
         self.gripper = SimGripper(bus, plant, key) if "gripper" in wanted else None
         self.gantry = SimGantry(bus, plant, home_xyz=home_xyz, key=key) \
             if "gantry" in wanted else None
-        self.camera = SimCamera(bus, plant, perfect_depth) if "camera" in wanted else None
+        self.camera = (SimCamera(bus, plant, perfect_depth, key) if "camera" in wanted
+                       else None)
         self.devices: list[SimDevice] = [d for d in (self.scale_a, self.scale_b, self.gripper,
                                                      self.gantry, self.camera) if d is not None]
 
