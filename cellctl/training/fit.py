@@ -7,6 +7,7 @@ the lowest validation loss are kept.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -48,12 +49,9 @@ def fit(module: nn.Module, train_loss: Callable[[np.ndarray], torch.Tensor],
         rng: np.random.Generator, name: str, progress: bool = True) -> Curve:
     """Train `module`'s trainable parameters; leave it at its best validation epoch."""
     params = [p for p in module.parameters() if p.requires_grad]
-    # foreach: one kernel per update step for all parameter tensors instead of a dozen per
-    # tensor (torch picks it only on CUDA); the same arithmetic, bitwise, on CPU (tested)
-    optim = torch.optim.AdamW(params, lr=opts.lr, weight_decay=opts.weight_decay,
-                              foreach=True)
+    optim = torch.optim.AdamW(params, lr=opts.lr, weight_decay=opts.weight_decay)
     curve = Curve(name)
-    best_state = _snapshot(module)
+    best_state = copy.deepcopy(module.state_dict())
     steps_per_epoch = max(1, int(np.ceil(n_train / opts.batch_size)))
     epochs = max(opts.min_epochs, min(opts.max_epochs, opts.max_steps // steps_per_epoch))
     patience = max(opts.patience, int(np.ceil(opts.patience_steps / steps_per_epoch)))
@@ -78,7 +76,7 @@ def fit(module: nn.Module, train_loss: Callable[[np.ndarray], torch.Tensor],
         curve.val.append(val)
         if val < curve.best_val:
             curve.best_val, curve.best_epoch = val, epoch
-            best_state = _snapshot(module)
+            best_state = copy.deepcopy(module.state_dict())
         bar.set_postfix(train=f"{curve.train[-1]:.3f}", val=f"{val:.3f}")
         if epoch - curve.best_epoch >= patience and epoch + 1 >= opts.min_epochs:
             break
@@ -86,12 +84,6 @@ def fit(module: nn.Module, train_loss: Callable[[np.ndarray], torch.Tensor],
     module.load_state_dict(best_state)
     module.eval()
     return curve
-
-
-def _snapshot(module: nn.Module) -> dict[str, torch.Tensor]:
-    """A copy of the module's state (tensors only: a clone each, not a deepcopy of the
-    state dict's Python objects)."""
-    return {k: v.detach().clone() for k, v in module.state_dict().items()}
 
 
 def batched(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor,

@@ -70,27 +70,6 @@ def test_training_is_reproducible_with_a_seed(data):
             torch.testing.assert_close(a[net][key], b[net][key], atol=0, rtol=0)
 
 
-def test_the_foreach_optimiser_trains_the_same_weights_as_the_per_tensor_one(data,
-                                                                              monkeypatch):
-    """fit() asks AdamW for its foreach update (one kernel per step for all tensors): the
-    bundles, and every evaluation record trained before it, must not change by a bit."""
-    rgb, h, m = data
-    rgb, h, m = rgb[:40], h[:40], m[:40]
-    cfg = tiny_config(seed=3)
-    cfg.fit = FitOptions(max_steps=20, patience=3)
-    ours = train_models(rgb, h, m, cfg).models.state_dict()
-    adamw = torch.optim.AdamW
-
-    def per_tensor(params, **kw):
-        return adamw(params, **{**kw, "foreach": False})
-
-    monkeypatch.setattr(torch.optim, "AdamW", per_tensor)
-    theirs = train_models(rgb, h, m, cfg).models.state_dict()
-    for net in ours:
-        for key in ours[net]:
-            torch.testing.assert_close(ours[net][key], theirs[net][key], atol=0, rtol=0)
-
-
 def test_split_holds_out_a_validation_set_and_refuses_tiny_data():
     tr, va = split(50, 0.2, np.random.default_rng(0))
     assert len(va) == 10 and len(tr) == 40 and not set(tr) & set(va)
