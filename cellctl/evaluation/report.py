@@ -12,14 +12,16 @@ from cellctl.evaluation.table import format_markdown
 
 
 def write_report(records: list[dict[str, Any]], meta: dict[str, Any], out_dir: Path,
-                 command: str = "") -> Path:
+                 command: str | list[str] = "") -> Path:
     """Write per food: success-vs-size plot, mass histogram; and `tables_<foods>.md` with
-    every food's table (ours [95 % CI] / the paper's). Returns the tables file."""
+    every food's table (ours [95 % CI] / the paper's). command: what reproduces the
+    records (several commands when they come from several runs). Returns the tables file."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     parts = []
-    if command:
-        parts.append(f"Reproduce: `{command}`\n")
+    commands = [command] if isinstance(command, str) else list(command)
+    for line in filter(None, commands):
+        parts.append(f"Reproduce: `{line}`\n")
     for food in dict.fromkeys(r["food"] for r in records):
         info = meta.get("foods", {}).get(food, {})
         plot = plot_success_vs_size(records, food, out_dir / f"{food}_success_vs_size.png")

@@ -57,10 +57,14 @@ def summary_lines(records: list[dict]) -> list[str]:
                 cols = [rate(m) for m in methods] + [best]
                 if len(ratios) == 2:
                     cols.append(rate("p-success") / oracle if oracle > 0 else math.nan)
-                lines.append(f"| {size} | {tol:g} % | "
-                             + " | ".join(f"{c:.2f}" for c in cols) + " |")
+                lines.append(f"| {size} | {tol:g} % | " + " | ".join(map(_cell, cols)) + " |")
         lines += ["", below_random_line(means, food), ""]
     return lines
+
+
+def _cell(rate: float) -> str:
+    """A table cell: the rate, or a dash where the rule was not run at that size."""
+    return "–" if math.isnan(rate) else f"{rate:.2f}"
 
 
 BUDGET_RULES = "p-success,oracle,oracle-u"
@@ -108,6 +112,32 @@ def below_random_line(means: dict[tuple[str, int, str, float], float], food: str
     return f"Below random grasping on {food}: " + "; ".join(below) + "."
 
 
+def _write_reports(runs: list[tuple[Path, list[dict], dict]], out_dir: Path) -> bool:
+    """One report per food from every run that holds it (a food's rules may come from two
+    runs on the same collections, e.g. the paper's seven rules and p-success); False, and
+    why, when two runs of one food had different targets (not the same trays)."""
+    from cellctl.evaluation.report import write_report
+
+    foods = dict.fromkeys(r["food"] for _, ours, _ in runs for r in ours)
+    for food in foods:
+        mine = [(path, [r for r in ours if r["food"] == food], meta)
+                for path, ours, meta in runs if any(r["food"] == food for r in ours)]
+        targets = {path: meta.get("foods", {}).get(food, {}).get("targets")
+                   for path, _, meta in mine}
+        known = {json.dumps(t) for t in targets.values() if t is not None}
+        if len(known) > 1:
+            print(f"cellctl eval-summary: {food}'s runs had different targets "
+                  f"({', '.join(str(p) for p in targets)}): one report per food needs the "
+                  "same collections")
+            return False
+        meta = next((m for _, _, m in mine if food in m.get("foods", {})), {})
+        tables = write_report([r for _, ours, _ in mine for r in ours], meta, out_dir,
+                              [str(m.get("command", "")) for _, _, m in mine])
+        print(f"wrote plots and tables of {food} "
+              f"({', '.join(p.name for p, _, _ in mine)}) to {tables}")
+    return True
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("records", nargs="+", type=Path, help="JSON written by cellctl eval")
     parser.add_argument("--report", type=Path, default=None,
@@ -124,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
     from cellctl.evaluation.records import read_records
 
     records: list[dict] = []
+    runs: list[tuple[Path, list[dict], dict]] = []
     held: dict[tuple, Path] = {}
     for path in args.records:
         try:
@@ -143,11 +174,9 @@ def run(args: argparse.Namespace) -> int:
                       "each cell once (one run's records per food)")
                 return 2
         records += ours
-        if args.report is not None:
-            from cellctl.evaluation.report import write_report
-
-            tables = write_report(ours, meta, args.report, str(meta.get("command", "")))
-            print(f"wrote plots and tables of {path.name} to {tables}")
+        runs.append((path, ours, meta))
+    if args.report is not None and not _write_reports(runs, args.report):
+        return 2
     print("\n".join(summary_lines(records)))
     if args.budget:
         print("\n".join(budget_lines(records, [m.strip() for m in args.budget.split(",")])))

@@ -26,6 +26,16 @@ def test_the_best_learned_rule_is_divided_by_the_oracle_on_the_same_trays():
     assert "| 20 | 10 % | 0.20 | 0.30 | 0.80 | 0.38 |" in lines
 
 
+def test_a_rule_not_run_at_a_size_is_a_dash_not_nan():
+    records = [_rec("oracle", 0, 1.0), _rec("random", 0, 0.2), _rec("baseline", 0, 0.4)]
+    records += [{**r, "size": 500} for r in records] + [
+        {**_rec("p-success", 0, 0.9), "size": 500}]
+    lines = summary_lines(records)
+    assert "| 20 | 10 % | 0.20 | 0.40 | – | 1.00 | 0.40 | – |" in lines
+    assert "| 500 | 10 % | 0.20 | 0.40 | 0.90 | 1.00 | 0.90 | 0.90 |" in lines
+    assert not any("nan" in line for line in lines)
+
+
 def test_it_names_every_learned_rule_that_fell_below_random():
     records = [_rec("random", 0, 0.3), _rec("baseline", 0, 0.2), _rec("p-success", 0, 0.9),
                _rec("oracle", 0, 1.0)]
@@ -55,6 +65,42 @@ def test_report_writes_plots_and_tables_from_the_records_alone(tmp_path):
     tables = (out / "tables_bean.md").read_text()
     assert "Reproduce: `cellctl eval --food bean`" in tables and "Baseline" in tables
     assert (out / "bean_success_vs_size.png").stat().st_size > 1000
+
+
+def test_one_report_per_food_from_two_runs_on_the_same_trays(tmp_path, capsys):
+    # the paper's seven rules in one run, p-success at two sizes in another: one table and
+    # one plot for the food with every rule, both commands to reproduce it; runs whose
+    # targets differ (other collections) are not pooled
+    import argparse
+
+    from cellctl.evaluation import summary
+    from cellctl.evaluation.records import Attempt, CellResult, aggregate, write_records
+
+    def run(name: str, rules: tuple, target_g: float = 22.0) -> str:
+        cells = [CellResult("bean", 0, size, method, "mean", 1, target_g,
+                            [Attempt(0.0, 0.0, m) for m in (21.0, 22.0, 25.0)])
+                 for method, size in rules]
+        meta = {"command": f"cellctl eval {name}",
+                "foods": {"bean": {"targets": [{"label": "mean", "grams": target_g}],
+                                   "train_mean_g": target_g, "train_std_g": 2.0}}}
+        write_records(tmp_path / name, aggregate(cells, [20, 500]), meta)
+        return str(tmp_path / name)
+
+    paper = run("paper.json", (("random", 0), ("baseline", 20), ("baseline", 500),
+                               ("oracle", 0)))
+    ours = run("p.json", (("p-success", 500),))
+    parser = argparse.ArgumentParser()
+    summary.configure(parser)
+    out = tmp_path / "report"
+    assert summary.run(parser.parse_args([paper, ours, "--report", str(out)])) == 0
+    tables = (out / "tables_bean.md").read_text()
+    assert "Reproduce: `cellctl eval paper.json`" in tables
+    assert "Reproduce: `cellctl eval p.json`" in tables
+    assert "Baseline" in tables and "P-success" in tables
+    assert "wrote plots and tables of bean (paper.json, p.json)" in capsys.readouterr().out
+    other = run("other.json", (("p-success", 20),), target_g=30.0)
+    assert summary.run(parser.parse_args([paper, other, "--report", str(out)])) == 2
+    assert "bean's runs had different targets" in capsys.readouterr().out
 
 
 def test_two_files_with_the_same_cell_are_refused_not_averaged(tmp_path, capsys):
