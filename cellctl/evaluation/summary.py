@@ -156,7 +156,11 @@ def run(args: argparse.Namespace) -> int:
     records: list[dict] = []
     runs: list[tuple[Path, list[dict], dict]] = []
     held: dict[tuple, Path] = {}
+    given = set(args.records)
     for path in args.records:
+        if path.name.endswith(".meta.json") and \
+                path.with_name(path.name[:-len(".meta.json")] + ".json") in given:
+            continue            # a glob such as results/paper_*.json also caught the metas
         try:
             ours = read_records(path)
             meta_path = path.with_suffix(".meta.json")

@@ -66,6 +66,8 @@ def format_table(records: list[dict[str, Any]], food: str, with_ci: bool = True)
     rows = [header]
     for size in sizes:
         for method in methods:
+            if not any((size, method, t, tol) in idx for t in t_indices for tol in TOLS):
+                continue        # a rule not run at this size (records of two runs)
             row = [str(size), METHOD_NAMES.get(method, method)]
             for t in t_indices:
                 for tol in TOLS:
@@ -90,6 +92,8 @@ def format_markdown(records: list[dict[str, Any]], food: str, with_paper: bool =
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for size in sizes:
         for method in methods:
+            if not any((size, method, t, tol) in idx for t in t_indices for tol in TOLS):
+                continue        # a rule not run at this size (records of two runs)
             row = [str(size), METHOD_NAMES.get(method, method)]
             for t in t_indices:
                 for tol in TOLS:

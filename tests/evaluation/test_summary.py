@@ -92,11 +92,14 @@ def test_one_report_per_food_from_two_runs_on_the_same_trays(tmp_path, capsys):
     parser = argparse.ArgumentParser()
     summary.configure(parser)
     out = tmp_path / "report"
-    assert summary.run(parser.parse_args([paper, ours, "--report", str(out)])) == 0
+    metas = [str(tmp_path / "paper.meta.json"), str(tmp_path / "p.meta.json")]
+    # as a shell expands results/*.json: the records and their metas
+    assert summary.run(parser.parse_args([paper, *metas, ours, "--report", str(out)])) == 0
     tables = (out / "tables_bean.md").read_text()
     assert "Reproduce: `cellctl eval paper.json`" in tables
     assert "Reproduce: `cellctl eval p.json`" in tables
-    assert "Baseline" in tables and "P-success" in tables
+    assert "Baseline" in tables and "| 500 | P-success |" in tables
+    assert "| 20 | P-success |" not in tables           # not run at 20 samples: no row
     assert "wrote plots and tables of bean (paper.json, p.json)" in capsys.readouterr().out
     other = run("other.json", (("p-success", 20),), target_g=30.0)
     assert summary.run(parser.parse_args([paper, other, "--report", str(out)])) == 2
