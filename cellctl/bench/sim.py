@@ -20,6 +20,7 @@ import argparse
 import json
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,7 +137,7 @@ def measure(food_name: str, steps: int, renders: int, seed: int = 0,
     }
 
 
-def _profiled(step, steps: int) -> list[tuple[str, float]]:
+def _profiled(step: Callable[[int], None], steps: int) -> list[tuple[str, float]]:
     """Shares of `steps` more cycles' time (main thread, cProfile's wall clock)."""
     import cProfile
 
