@@ -57,6 +57,14 @@ def _header_cells(food: str, idx: dict, t_indices: list[int], targets: dict[int,
     return cells
 
 
+def _rows(idx: dict, sizes: list[int], methods: list[str], t_indices: list[int]
+          ) -> list[tuple[int, str]]:
+    """The (size, rule) rows of a table: a rule's row only at the sizes it was run at (a
+    food's records may come from two runs)."""
+    return [(size, method) for size in sizes for method in methods
+            if any((size, method, t, tol) in idx for t in t_indices for tol in TOLS)]
+
+
 def format_table(records: list[dict[str, Any]], food: str, with_ci: bool = True) -> str:
     """One food's block as aligned text in the paper's layout."""
     idx, sizes, methods, t_indices, targets = _index(records, food)
@@ -64,15 +72,12 @@ def format_table(records: list[dict[str, Any]], food: str, with_ci: bool = True)
         return f"{food}: no results\n"
     header = ["size", "method"] + _header_cells(food, idx, t_indices, targets)
     rows = [header]
-    for size in sizes:
-        for method in methods:
-            if not any((size, method, t, tol) in idx for t in t_indices for tol in TOLS):
-                continue        # a rule not run at this size (records of two runs)
-            row = [str(size), METHOD_NAMES.get(method, method)]
-            for t in t_indices:
-                for tol in TOLS:
-                    row.append(_fmt_rate(idx.get((size, method, t, tol)), with_ci))
-            rows.append(row)
+    for size, method in _rows(idx, sizes, methods, t_indices):
+        row = [str(size), METHOD_NAMES.get(method, method)]
+        for t in t_indices:
+            for tol in TOLS:
+                row.append(_fmt_rate(idx.get((size, method, t, tol)), with_ci))
+        rows.append(row)
     widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
     lines = [f"{food}  (success rate judged by scale readings; 95 % Wilson interval)"]
     for n, row in enumerate(rows):
@@ -90,16 +95,13 @@ def format_markdown(records: list[dict[str, Any]], food: str, with_paper: bool =
         return f"*{food}: no results*\n"
     header = ["size", "method"] + _header_cells(food, idx, t_indices, targets)
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for size in sizes:
-        for method in methods:
-            if not any((size, method, t, tol) in idx for t in t_indices for tol in TOLS):
-                continue        # a rule not run at this size (records of two runs)
-            row = [str(size), METHOD_NAMES.get(method, method)]
-            for t in t_indices:
-                for tol in TOLS:
-                    rec = idx.get((size, method, t, tol))
-                    cell = _fmt_rate(rec, with_ci=True)
-                    paper = _fmt_paper(rec) if with_paper else ""
-                    row.append(f"{cell} / {paper}" if paper else cell)
-            lines.append("| " + " | ".join(row) + " |")
+    for size, method in _rows(idx, sizes, methods, t_indices):
+        row = [str(size), METHOD_NAMES.get(method, method)]
+        for t in t_indices:
+            for tol in TOLS:
+                rec = idx.get((size, method, t, tol))
+                cell = _fmt_rate(rec, with_ci=True)
+                paper = _fmt_paper(rec) if with_paper else ""
+                row.append(f"{cell} / {paper}" if paper else cell)
+        lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
