@@ -26,14 +26,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(max(1, args.threads))
     if args.db:
-        from pathlib import Path
-
         from cellctl.data.store import SampleStore
         from cellctl.training.dataset import load_dataset
 
-        if not Path(args.db).is_file():     # SampleStore would create an empty store
-            raise ValueError(f"sample store {args.db} does not exist")
-        with SampleStore(args.db) as store:
+        with SampleStore.existing(args.db) as store:
             data = load_dataset(store, args.food, args.samples)
         rgb, height, mass, source = data.rgb, data.height, data.mass, args.db
     else:

@@ -181,6 +181,13 @@ class SampleStore:
             self._db.close()
             raise StoreError(f"{self.path} is not a usable sample store ({exc})") from exc
 
+    @classmethod
+    def existing(cls, path: str | Path, timeout_s: float = 30.0) -> SampleStore:
+        """A store to read: refused when there is no file (opening one creates it empty)."""
+        if not Path(path).is_file():
+            raise StoreError(f"sample store {path} does not exist")
+        return cls(path, timeout_s)
+
     def add(self, sample: Sample) -> int:
         """Store one sample durably and return its id; the same (run_id, cycle) again
         returns the id already stored and writes nothing."""

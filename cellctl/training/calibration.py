@@ -203,9 +203,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("several --db pool only bundles already trained (--bundles)")
         stores = []
         for db in args.db:
-            if not Path(db).is_file():
-                raise ValueError(f"sample store {db} does not exist")
-            with SampleStore(db) as store:
+            with SampleStore.existing(db) as store:
                 data = load_dataset(store, args.food)
             stores.append((data.rgb, data.height, data.mass))
         if args.bundles:

@@ -80,9 +80,7 @@ def _run(args: argparse.Namespace) -> int:
 
         load_food(profile)                  # a broken profile is refused before training
     later = None
-    if not Path(args.db).is_file():
-        raise ValueError(f"sample store {args.db} does not exist")
-    with SampleStore(args.db) as store:
+    with SampleStore.existing(args.db) as store:
         data = load_dataset(store, food, args.size, args.subset_seed)
         if args.size is not None and args.subset_seed is None and args.later > 0:
             later = load_later(store, food, args.size, args.later)

@@ -135,3 +135,13 @@ def test_the_writers_queue_is_bounded(tmp_path: Path, monkeypatch) -> None:
     assert accepted.count(None) >= 3               # full: the caller tries again later
     gate.set()
     assert all(p.wait(10) and not p.error for p in accepted if p is not None)
+
+
+def test_a_store_to_read_is_refused_when_missing_and_not_created(tmp_path):
+    path = tmp_path / "nothing.sqlite"
+    with pytest.raises(StoreError, match="does not exist"):
+        SampleStore.existing(path)
+    assert not path.exists()
+    SampleStore(path).close()
+    with SampleStore.existing(path) as store:
+        assert store.count() == 0
