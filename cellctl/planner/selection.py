@@ -20,7 +20,11 @@ from models.physics import p_within
 P_USEFUL = 0.2
 P_HOPELESS = 0.05
 MIN_SPREAD_OF_STD = 0.25
-P_TIE = 0.01                 # P(success) within this of the best counts as a tie
+# P(success) equal to the best within float rounding is a tie (e.g. where P saturates at 1).
+# Not a wider band: the predictive std grows with the predicted mass, so "the least
+# uncertain of the near-best" is the lightest of them, and a band of 0.01 steered the
+# choice below the target (docs/models.md, rule p-success)
+P_TIE = 1e-12
 
 
 @dataclass
@@ -80,7 +84,7 @@ class TwoStageRule:
 
 class PSuccessRule:
     """Maximise P(|m - T| <= tol * T) under the Gaussian predictive N(mean, std^2); ties (P
-    within P_TIE of the best) go to the least uncertain. A nearly constant model gives a
+    equal to the best, `P_TIE`) go to the least uncertain. A nearly constant model gives a
     random candidate; a best P below P_USEFUL is flagged `low` (the planner widens the
     search), below P_HOPELESS a random candidate too: the model sees no match, so its
     ranking says nothing either."""

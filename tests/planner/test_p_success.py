@@ -40,7 +40,7 @@ def test_p_success_takes_the_most_likely_candidate(frame):
                                             keep_scores=True, tolerance_pct=5.0)
     v = plan.scores.values
     p = p_within(v["pred_mean"], v["pred_std"], 30.0 * 0.95, 30.0 * 1.05)
-    assert plan.p_success == pytest.approx(p.max(), abs=0.011) and plan.p_success > 0.2
+    assert plan.p_success == pytest.approx(p.max(), abs=1e-9) and plan.p_success > 0.2
     assert plan.fallback == "" and plan.tolerance_pct == 5.0
     assert plan.predicted_std_g > 0 and plan.uncertainty_kind == "p-success"
     msg = response_from_plan(1, plan, 5.0)
@@ -53,6 +53,17 @@ def test_ties_go_to_the_least_uncertain():
     std = np.array([0.2, 0.1, 0.3, 0.1])
     choice = PSuccessRule().choose(mean, std, 10.0, 0.5, rng, tolerance_pct=10.0)
     assert choice.index == 1 and choice.fallback == ""
+
+
+def test_a_near_tie_goes_to_the_higher_p_not_to_the_lighter_surer_grasp():
+    # the std grows with the mass, so the least uncertain of near-best candidates is the
+    # lightest: a near tie is no tie, the higher P(success) wins
+    mean, std = np.array([10.0, 9.9, 30.0]), np.array([0.5, 0.49, 0.1])
+    p = p_within(mean, std, 9.5, 10.5)
+    assert 0 < p[0] - p[1] < 1e-3                 # a near tie, the lighter one surer
+    choice = PSuccessRule().choose(mean, std, 10.0, 0.5, np.random.default_rng(0),
+                                   tolerance_pct=5.0)
+    assert choice.index == 0 and choice.p_success == p[0]
 
 
 def test_a_wider_tolerance_is_easier(frame):
