@@ -54,17 +54,20 @@ def summary_lines(records: list[dict]) -> list[str]:
                 learned = [rate(m) for m in LEARNED if not math.isnan(rate(m))]
                 oracle = rate("oracle")
                 best = max(learned) / oracle if learned and oracle > 0 else math.nan
-                cols = [rate(m) for m in methods] + [best]
+                shares = [best]
                 if len(ratios) == 2:
-                    cols.append(rate("p-success") / oracle if oracle > 0 else math.nan)
-                lines.append(f"| {size} | {tol:g} % | " + " | ".join(map(_cell, cols)) + " |")
+                    shares.append(rate("p-success") / oracle if oracle > 0 else math.nan)
+                # the shares to three digits: they are held against targets such as 0.95 x,
+                # which two digits would round across
+                cells = [_cell(rate(m)) for m in methods] + [_cell(v, 3) for v in shares]
+                lines.append(f"| {size} | {tol:g} % | " + " | ".join(cells) + " |")
         lines += ["", below_random_line(means, food), ""]
     return lines
 
 
-def _cell(rate: float) -> str:
+def _cell(rate: float, digits: int = 2) -> str:
     """A table cell: the rate, or a dash where the rule was not run at that size."""
-    return "–" if math.isnan(rate) else f"{rate:.2f}"
+    return "–" if math.isnan(rate) else f"{rate:.{digits}f}"
 
 
 BUDGET_RULES = "p-success,oracle,oracle-u"

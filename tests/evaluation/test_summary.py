@@ -18,12 +18,12 @@ def test_the_best_learned_rule_is_divided_by_the_oracle_on_the_same_trays():
     assert abs(mean_rates(records)[("bean", 20, "p-success", 10.0)] - 0.6) < 1e-12
     row = next(line for line in summary_lines(records) if line.startswith("| 20 | 10 %"))
     # random 0.2, baseline 0.3, p-success 0.6, oracle 0.8: best learned / oracle = 0.75
-    assert row == "| 20 | 10 % | 0.20 | 0.30 | 0.60 | 0.80 | 0.75 | 0.75 |"
+    assert row == "| 20 | 10 % | 0.20 | 0.30 | 0.60 | 0.80 | 0.750 | 0.750 |"
     # records without p-success (e.g. the paper's rules alone): no column of NaNs for it
     paper = [r for r in records if r["method"] != "p-success"]
     lines = summary_lines(paper)
     assert "| size | tol | random | baseline | oracle | best learned / oracle |" in lines
-    assert "| 20 | 10 % | 0.20 | 0.30 | 0.80 | 0.38 |" in lines
+    assert "| 20 | 10 % | 0.20 | 0.30 | 0.80 | 0.375 |" in lines
 
 
 def test_a_rule_not_run_at_a_size_is_a_dash_not_nan():
@@ -31,8 +31,8 @@ def test_a_rule_not_run_at_a_size_is_a_dash_not_nan():
     records += [{**r, "size": 500} for r in records] + [
         {**_rec("p-success", 0, 0.9), "size": 500}]
     lines = summary_lines(records)
-    assert "| 20 | 10 % | 0.20 | 0.40 | – | 1.00 | 0.40 | – |" in lines
-    assert "| 500 | 10 % | 0.20 | 0.40 | 0.90 | 1.00 | 0.90 | 0.90 |" in lines
+    assert "| 20 | 10 % | 0.20 | 0.40 | – | 1.00 | 0.400 | – |" in lines
+    assert "| 500 | 10 % | 0.20 | 0.40 | 0.90 | 1.00 | 0.900 | 0.900 |" in lines
     assert not any("nan" in line for line in lines)
 
 
