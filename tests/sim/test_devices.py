@@ -164,6 +164,8 @@ def test_with_a_key_the_camera_captures_only_for_signed_fresh_triggers():
     b.run(0.2)
     assert [m.frame_id for _, m in b.heard[ch.CAMERA_FRAME]] == [3]
     assert b.cell.camera.refused == 2
+    # the bridge's words, with the reason
+    assert b.bus.last_rejection.startswith("CAMERA_TRIGGER: refused trigger 2 seq 2: bad sign")
 
 
 def test_the_loop_jumps_from_event_to_event():

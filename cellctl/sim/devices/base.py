@@ -35,14 +35,18 @@ class SimDevice:
         self._next_status = self.clock.monotonic()
         self._publish_now = False
 
-    def admit(self, channel: str, msg: Signable, words: Mapping[int, str]) -> bool:
-        """Whether `msg` passes the bridges' gate; a refusal goes to the bus with its reason
-        (`words`: the bridge's command names, as its limits.COMMAND_WORDS)."""
+    def admit(self, channel: str, msg: Signable, words: Mapping[int, str] | None = None,
+              what: str = "") -> bool:
+        """Whether `msg` passes the bridges' gate; a refusal goes to the bus with its reason,
+        naming the command by `words` (the bridge's command names, as its
+        limits.COMMAND_WORDS) or, for a message without a command code, as `what`."""
         reason = self.gate.admit(msg)
         if reason:
             self.refused += 1
-            code, seq = msg.command, msg.seq  # type: ignore[attr-defined]
-            self.bus.reject(channel, f"refused {words.get(code, f'command {code}')} seq {seq}: "
+            if not what:
+                code = msg.command  # type: ignore[attr-defined]
+                what = (words or {}).get(code, f"command {code}")
+            self.bus.reject(channel, f"refused {what} seq {msg.seq}: "  # type: ignore[attr-defined]
                                      f"{reason}")
         return not reason
 

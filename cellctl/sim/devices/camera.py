@@ -39,10 +39,7 @@ class SimCamera(SimDevice):
         rule = self.faults.op_fault(self.name, "trigger", count)
         if rule is not None and rule.fault == "silent":
             return
-        unfit = self.gate.admit(msg)
-        if unfit:
-            self.refused += 1
-            self.bus.reject(channel, f"refused trigger {msg.request_id} seq {msg.seq}: {unfit}")
+        if not self.admit(channel, msg, what=f"trigger {msg.request_id}"):
             return
         if msg.depth_compression not in (0, 1, 3) or msg.rgb_compression not in (0, 1, 2, 3):
             self.bus.reject(channel, f"trigger {msg.request_id}: unknown compression "
