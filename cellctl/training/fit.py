@@ -49,7 +49,10 @@ def fit(module: nn.Module, train_loss: Callable[[np.ndarray], torch.Tensor],
         rng: np.random.Generator, name: str, progress: bool = True) -> Curve:
     """Train `module`'s trainable parameters; leave it at its best validation epoch."""
     params = [p for p in module.parameters() if p.requires_grad]
-    optim = torch.optim.AdamW(params, lr=opts.lr, weight_decay=opts.weight_decay)
+    # foreach: one multi-tensor update instead of a Python loop over the parameters; the
+    # same values to the bit (fused=True is not: its arithmetic order differs)
+    optim = torch.optim.AdamW(params, lr=opts.lr, weight_decay=opts.weight_decay,
+                              foreach=True)
     curve = Curve(name)
     best_state = copy.deepcopy(module.state_dict())
     steps_per_epoch = max(1, int(np.ceil(n_train / opts.batch_size)))
@@ -84,6 +87,12 @@ def fit(module: nn.Module, train_loss: Callable[[np.ndarray], torch.Tensor],
     module.load_state_dict(best_state)
     module.eval()
     return curve
+
+
+def rows(x: torch.Tensor, idx: np.ndarray) -> torch.Tensor:
+    """x[idx] for a numpy index: index_select takes about a third of the time of indexing
+    with the numpy array (a mini-batch of patches is megabytes), with the same values."""
+    return x.index_select(0, torch.from_numpy(np.asarray(idx, np.int64)))
 
 
 def batched(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor,

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 
-from cellctl.training.fit import Curve, FitOptions, batched, fit
+from cellctl.training.fit import Curve, FitOptions, batched, fit, rows
 from cellctl.training.physics import geometry_from_config, train_physics
 from cellctl.vision.inputs import InputNorm, patch_tensor
 from models.estimator import RND_CLIP, ModelSet
@@ -123,8 +123,8 @@ def _train_mass(net: FCNet, u: torch.Tensor, y: torch.Tensor, tr: np.ndarray, va
     ut, yt, uv, yv = u[tr], y[tr], u[va], y[va]
 
     def train_loss(idx: np.ndarray) -> torch.Tensor:
-        return torch.mean((net.forward_blocks(ut[idx], random_codes(len(idx), rng))[:, 0]
-                           - yt[idx]) ** 2)
+        return torch.mean((net.forward_blocks(rows(ut, idx), random_codes(len(idx), rng))[:, 0]
+                           - rows(yt, idx)) ** 2)
 
     def val_loss() -> float:
         return float(torch.mean((batched(lambda b: net.forward_blocks(b)[:, 0], uv) - yv) ** 2))
@@ -198,7 +198,7 @@ def _train_rnd(models: ModelSet, u: torch.Tensor, tr: np.ndarray, va: np.ndarray
         tv = batched(target.forward_blocks, uv)
 
     def train_loss(idx: np.ndarray) -> torch.Tensor:
-        ub, codes = ut[idx], random_codes(len(idx), rng)
+        ub, codes = rows(ut, idx), random_codes(len(idx), rng)
         with torch.no_grad():
             tb = target.forward_blocks(ub, codes)
         return torch.mean((pred.forward_blocks(ub, codes) - tb) ** 2)
