@@ -20,6 +20,7 @@ matrix product; the outputs are those of the patch path.
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -249,6 +250,7 @@ def train_models(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray,
     reproducible on CPU. later: (rgb, height, mass) of grasps from later tray states than
     the training set, scored into metrics["later"] (the honest validation)."""
     cfg = cfg or TrainConfig()
+    start, cpu_start = time.perf_counter(), time.process_time()
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
     mass = np.asarray(mass, np.float64)
@@ -326,9 +328,14 @@ def train_models(rgb: np.ndarray, height: np.ndarray, mass: np.ndarray,
                         "physics": physics_metrics})
     if later is not None and len(later[2]):
         metrics["later"] = later_metrics(models, *later)
-    log.info("mass model: validation RMSE %.2f g (predicting the mean: %.2f g), train %.2f g",
-             metrics["mass_val_rmse_g"], metrics["predict_mean_val_rmse_g"],
-             metrics["mass_train_rmse_g"])
+    # the training's own cost, in bundle.json beside what it learned (the evaluation's and
+    # the line's trainings are timed where they ran, under whatever shared the machine)
+    metrics["train_s"] = time.perf_counter() - start
+    metrics["train_cpu_s"] = time.process_time() - cpu_start
+    log.info("trained on %d samples in %.1f s (%.1f s of CPU); mass model: validation RMSE "
+             "%.2f g (predicting the mean: %.2f g), train %.2f g", len(mass),
+             metrics["train_s"], metrics["train_cpu_s"], metrics["mass_val_rmse_g"],
+             metrics["predict_mean_val_rmse_g"], metrics["mass_train_rmse_g"])
     return TrainResult(models, metrics, curves, tr, va, profile_text(cfg.food_profile))
 
 

@@ -116,6 +116,8 @@ def test_cli_trains_from_the_store_and_writes_a_bundle(tmp_path, data, monkeypat
     assert later["n"] == 10 and {"cnn_mae_g", "prior_mae_g", "physics_mae_g",
                                  "inside_68", "inside_95"} <= set(later)
     assert "name = \"coffee\"" in meta["food_profile_toml"]   # the built-in profile
+    # what the training cost, beside what it learned
+    assert 0 < meta["metrics"]["train_s"] < 600 and meta["metrics"]["train_cpu_s"] > 0
     bad = parser.parse_args(["--db", str(db), "--food", "rice", "--out", str(out)])
     assert cli.run(bad) == 2
 
