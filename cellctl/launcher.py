@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
-import threading
 from pathlib import Path
 
 from cellctl.deploy.envfile import EnvFileError, parse_settings, read_env_file
 from cellctl.deploy.processes import load_table
 from cellctl.deploy.supervisor import Cell, LaunchError, cellctl_program
+from cellctl.notify import stop_on_signals
 
 __all__ = ["Cell", "LaunchError", "cellctl_program", "configure", "run"]
 
@@ -55,14 +54,7 @@ def run(args: argparse.Namespace) -> int:
     except (EnvFileError, OSError) as exc:
         log.error("bad site settings: %s", exc)
         return 2
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: object) -> None:
-        log.info("got %s: stopping the cell", signal.Signals(signum).name)
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals("cell launcher")
     cell = Cell(sim=args.sim, food=args.food, url=args.url, env=env,
                 table=load_table(args.table) if args.table else None,
                 only=args.only.split(",") if args.only else None, workdir=args.workdir,

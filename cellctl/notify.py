@@ -1,16 +1,39 @@
-"""systemd notification (Type=notify): READY=1, WATCHDOG=1, STATUS=... to $NOTIFY_SOCKET.
+"""A service process's life under systemd: the notification (Type=notify: READY=1,
+WATCHDOG=1, STATUS=... to $NOTIFY_SOCKET) and the stop (SIGTERM from systemd, SIGINT from
+a terminal).
 
-Written by hand because the protocol is one datagram on a Unix socket and the
-libraries for it (python-systemd) need libsystemd headers to build; without
+The notification is written by hand because the protocol is one datagram on a Unix socket
+and the libraries for it (python-systemd) need libsystemd headers to build; without
 NOTIFY_SOCKET every call is a no-op, so processes run the same outside systemd.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
+import signal
 import socket
+import threading
 import time
+
+log = logging.getLogger("process")
+
+
+def stop_on_signals(name: str) -> threading.Event:
+    """The stop of a process's main loop: an Event that SIGTERM (systemd's stop) or SIGINT
+    (Ctrl-C) sets, with a log line that names the process and the signal. Call it from the
+    main thread (Python delivers signals there)."""
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        if not stop.is_set():
+            log.info("%s: got %s, stopping", name, signal.Signals(signum).name)
+        stop.set()
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, on_signal)
+    return stop
 
 
 class SystemdNotifier:

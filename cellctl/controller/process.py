@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import signal
+import threading
 from pathlib import Path
 
 from cellctl.bus import Bus
@@ -19,7 +19,7 @@ from cellctl.bus.health import Heartbeat
 from cellctl.controller.config import ConfigError, load_cell, load_controller
 from cellctl.controller.controller import Controller
 from cellctl.msgs import device_health_t
-from cellctl.notify import SystemdNotifier
+from cellctl.notify import SystemdNotifier, stop_on_signals
 
 log = logging.getLogger("controller")
 
@@ -90,7 +90,7 @@ class ControllerProcess:
         self.heartbeat = Heartbeat(self.bus, "controller", "fsm")
         self.notifier = SystemdNotifier()
         self.tick_s = 1.0 / config.tick_hz
-        self.running = True
+        self.stop = threading.Event()    # set by a signal (`run`) or a test
         self.args = args
         log.info("controller on %s, samples to %s, replay state in %s",
                  self.bus.url or "the LCM default URL", store, state_dir)
@@ -112,7 +112,7 @@ class ControllerProcess:
             c.commands.start(self.args.mode, self.args.cycles, "started from the command line")
         last_status = ""
         wait, rushed = self.tick_s, 0
-        while self.running:
+        while not self.stop.is_set():
             # Wake on the next message (a device's status, a frame, a command) or after a
             # tick. After a transition the next tick comes at once, once whatever has
             # arrived meanwhile is handled (an ESTOP included): a state that can decide at
@@ -147,10 +147,5 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         log.error("%s", exc)
         return 2
-
-    def stop(*_: object) -> None:
-        proc.running = False
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    proc.stop = stop_on_signals("controller")
     return proc.loop()

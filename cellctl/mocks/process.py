@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 
 from cellctl.bus import Bus
 from cellctl.bus.health import Heartbeat
@@ -15,6 +14,7 @@ from cellctl.controller.config import ConfigError, load_cell
 from cellctl.mocks.cell import MockCell
 from cellctl.mocks.script import ScriptError, load_script, load_world
 from cellctl.msgs import device_health_t
+from cellctl.notify import stop_on_signals
 
 log = logging.getLogger("mock")
 
@@ -64,18 +64,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     heartbeat = Heartbeat(bus, "mock", "all mock devices")
     heartbeat.set(device_health_t.OK, f"{len(rules)} fault rule(s)")
-    running = True
-
-    def stop(*_: object) -> None:
-        nonlocal running
-        running = False
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    stop = stop_on_signals("mock devices")
     log.info("mock %s on %s with %d fault rule(s); tray a %.0f g, tray b %.0f g",
              ", ".join(d.name for d in cell.devices), bus.url or "the LCM default URL",
              len(rules), cell.plant.tray_mass_g("a"), cell.plant.tray_mass_g("b"))
-    while running:
+    while not stop.is_set():
         bus.drain(0.005)
         cell.tick()
         heartbeat.tick()

@@ -15,12 +15,12 @@ import logging
 import os
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 from cellctl.bus import Bus
 from cellctl.bus.health import Heartbeat
 from cellctl.msgs import device_health_t
+from cellctl.notify import stop_on_signals
 
 log = logging.getLogger("logger")
 
@@ -81,15 +81,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     args.dir.mkdir(parents=True, exist_ok=True)
     cmd = logger_command(args.url, args.dir, args.split_mb, args.channel)
-    stop: list[int] = []
-    signal.signal(signal.SIGTERM, lambda signum, _f: stop.append(signum))
-    signal.signal(signal.SIGINT, lambda signum, _f: stop.append(signum))
+    stop = stop_on_signals("logger")
     bus = Bus(args.url or None)
     beat = Heartbeat(bus, "logger", device="lcm-logger")
     child = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
     log.info("recording %s into %s", args.url or "the default LCM URL", args.dir)
     try:
-        while not stop:
+        while not stop.is_set():
             code = child.poll()
             if code is not None:
                 log.error("lcm-logger stopped (status %d); exiting so the unit restarts", code)
@@ -110,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
             else:
                 beat.set(device_health_t.STARTING, "waiting for lcm-logger to open its file")
             beat.tick()
-            time.sleep(0.2)
+            stop.wait(0.2)
         return 0
     finally:
         if child.poll() is None:

@@ -22,7 +22,6 @@ import argparse
 import collections
 import logging
 import re
-import signal
 import time
 from pathlib import Path
 
@@ -41,7 +40,7 @@ from cellctl.msgs import (
     plan_request_t,
     plan_response_t,
 )
-from cellctl.notify import SystemdNotifier
+from cellctl.notify import SystemdNotifier, stop_on_signals
 from cellctl.planner.bundles import BundleDirectory
 from cellctl.planner.feedback import DEFAULT_GRASPS, ScaleFeedback
 from cellctl.planner.planner import Plan, PlanError, Planner
@@ -338,19 +337,13 @@ def run(args: argparse.Namespace) -> int:
                              store_path=args.store, cell_path=args.cell,
                              feedback_grasps=max(0, args.feedback_grasps))
     notifier = SystemdNotifier()
-    stop = {"now": False}
-
-    def on_signal(signum: int, _frame: object) -> None:
-        stop["now"] = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals("planner")
     service.reload()
     foods = ", ".join(sorted(service.directory.loaded)) or "no food yet"
     notifier.ready(f"serving {foods}")
     log.info("planner ready on %s, bundles from %s (%s)", bus.url or "the LCM default",
              args.bundles, foods)
-    while not stop["now"]:
+    while not stop.is_set():
         service.step(0.1)
         notifier.watchdog()
     notifier.stopping()

@@ -34,7 +34,6 @@ import logging
 import math
 import os
 import select
-import signal
 import threading
 import time
 from pathlib import Path
@@ -302,7 +301,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cellctl.notify import SystemdNotifier
+    from cellctl.notify import SystemdNotifier, stop_on_signals
     from cellctl.sim.food import load_food
 
     logging.getLogger("canopen").setLevel(logging.WARNING)
@@ -316,20 +315,13 @@ def run(args: argparse.Namespace) -> int:
     runner = SimRunner(cell, bus, args.run_file, speedup=args.speedup,
                        gantry_cfg=gantry_config(geometry), faults=faults, seed=args.seed,
                        grasp_depth_mm=geometry.grasp_depth_mm)
-    running = True
-
-    def on_signal(*_: object) -> None:
-        nonlocal running
-        running = False
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals("simulated cell")
     notifier = SystemdNotifier()
     try:
         runner.start()
         notifier.ready(f"simulated cell, run file {runner.run_file}")
         print(f"simulated cell running: run file {runner.run_file}", flush=True)
-        while running:
+        while not stop.is_set():
             try:
                 runner.wait(bus)
                 runner.step()

@@ -15,7 +15,6 @@ import argparse
 import collections
 import logging
 import math
-import signal
 import time
 
 import numpy as np
@@ -25,7 +24,7 @@ from cellctl.bus import channels as ch
 from cellctl.bus.health import Heartbeat, utime_now
 from cellctl.config.cell import load_cell
 from cellctl.msgs import camera_trigger_t, device_health_t, rgbd_frame_t
-from cellctl.notify import SystemdNotifier
+from cellctl.notify import SystemdNotifier, stop_on_signals
 from cellctl.vision.frames import FrameError, encode_frame
 from firmware_bridge.authority import CommandGate, add_key_argument, key_from_args
 from firmware_bridge.camera.backend import CameraBackend, CameraError, make_backend
@@ -168,19 +167,12 @@ def run(args: argparse.Namespace) -> int:
     bridge = CameraBridge(bus, make_backend(args.backend, **options),
                           timeout_s=args.timeout if math.isfinite(args.timeout) else 2.0,
                           key=key_from_args(args), fresh=FreshCommands(args.command_window_s))
-    running = True
-
-    def on_signal(*_: object) -> None:
-        nonlocal running
-        running = False
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals("camera bridge")
     notifier = SystemdNotifier()
     notifier.ready(f"camera bridge ({args.backend})")
     log.info("camera bridge, backend %s, LCM %s", args.backend, bus.url or "default")
     try:
-        while running:
+        while not stop.is_set():
             try:
                 bus.handle(0.02)
                 bridge.step()

@@ -20,7 +20,6 @@ import argparse
 import collections
 import logging
 import select
-import signal
 import time
 from collections.abc import Callable
 
@@ -28,7 +27,7 @@ from cellctl.bus import Bus
 from cellctl.bus import channels as ch
 from cellctl.bus.health import Heartbeat, utime_now
 from cellctl.msgs import device_health_t, gantry_command_t, gantry_status_t
-from cellctl.notify import SystemdNotifier
+from cellctl.notify import SystemdNotifier, stop_on_signals
 from firmware_bridge.authority import CommandGate, add_key_argument, key_from_args
 from firmware_bridge.estop import EstopLatch
 from firmware_bridge.freshness import FreshCommands, add_window_argument
@@ -406,21 +405,14 @@ def build(args: argparse.Namespace) -> tuple[Bus, GantryBridge]:
 def run(args: argparse.Namespace) -> int:
     logging.getLogger("canopen").setLevel(logging.WARNING)
     bus, bridge = build(args)
-    running = True
-
-    def on_signal(*_: object) -> None:
-        nonlocal running
-        running = False
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals("gantry bridge")
     notifier = SystemdNotifier()
     bridge.step()
     notifier.ready(f"gantry bridge on {bridge.driver.channel}")
     log.info("gantry bridge on %s, LCM %s", bridge.driver.channel, bus.url or "default")
     try:
         wake = bridge.driver.wake.fileno()
-        while running:
+        while not stop.is_set():
             try:
                 # wake on a command or on changed drive feedback (target reached, EMCY),
                 # and at least every 10 ms for the status period and the link checks

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
 import sys
 import threading
 import time
@@ -33,7 +32,7 @@ from cellctl.bus import Bus
 from cellctl.bus.channels import GRIPPER_COMMAND, GRIPPER_STATUS
 from cellctl.bus.health import Heartbeat, utime_now
 from cellctl.msgs import device_health_t, gripper_command_t, gripper_status_t
-from cellctl.notify import SystemdNotifier
+from cellctl.notify import SystemdNotifier, stop_on_signals
 from firmware_bridge import add_port_arguments, port_resolver
 from firmware_bridge.authority import CommandGate, add_key_argument, key_from_args
 from firmware_bridge.estop import EstopLatch
@@ -291,9 +290,7 @@ def run(args: argparse.Namespace) -> int:
                                max_current_ma=args.max_current, key=key_from_args(args))
     except LimitsError as exc:
         raise SystemExit(f"gripper bridge: {exc}") from exc
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals("gripper bridge")
     notifier = SystemdNotifier()
     notifier.ready("gripper bridge running")
     log.info("gripper bridge publishing on %s at %.0f Hz", GRIPPER_STATUS, args.rate)

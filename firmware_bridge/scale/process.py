@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import logging
 import select
-import signal
 import sys
 import threading
 import time
@@ -29,7 +28,7 @@ from cellctl.bus import Bus
 from cellctl.bus.channels import SCALE_COMMAND, SCALE_READING
 from cellctl.bus.health import Heartbeat, utime_now
 from cellctl.msgs import device_health_t, scale_command_t, scale_reading_t
-from cellctl.notify import SystemdNotifier
+from cellctl.notify import SystemdNotifier, stop_on_signals
 from firmware_bridge import add_port_arguments, port_resolver
 from firmware_bridge.authority import CommandGate, add_key_argument, key_from_args
 from firmware_bridge.freshness import FreshCommands, add_window_argument
@@ -178,9 +177,7 @@ def run(args: argparse.Namespace) -> int:
     bus = Bus(args.lcm_url)
     bridge = ScaleBridge(bus, driver, args.scale_id, rate_hz=args.rate,
                          fresh=FreshCommands(args.command_window_s), key=key_from_args(args))
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals(f"scale {args.scale_id} bridge")
     notifier = SystemdNotifier()
     notifier.ready(f"scale {args.scale_id} bridge running")
     log.info("scale %s bridge publishing on %s at %.0f Hz", args.scale_id, bridge.channel,

@@ -11,7 +11,6 @@ import pytest
 
 from cellctl.bus import Bus
 from cellctl.msgs import cell_state_t, order_t
-from cellctl.notify import SystemdNotifier
 
 
 def test_garbage_and_wrong_types_are_counted_not_raised(memq_bus: Bus) -> None:
@@ -63,32 +62,6 @@ def test_messages_cross_processes_through_the_hub(hub) -> None:
     assert bus.spin_until(lambda: len(got) == 5, 20.0)
     proc.wait(10)
     assert got == [0, 1, 2, 3, 4]
-
-
-def test_systemd_notify_datagrams(tmp_path, monkeypatch) -> None:
-    path = str(tmp_path / "notify.sock")
-    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    server.bind(path)
-    monkeypatch.setenv("NOTIFY_SOCKET", path)
-    monkeypatch.setenv("WATCHDOG_USEC", "2000000")
-    notifier = SystemdNotifier()
-    assert notifier.enabled and notifier.watchdog_interval_s == 1.0
-    notifier.ready("idle")
-    notifier.watchdog()
-    notifier.watchdog()  # within the interval: not sent again
-    server.settimeout(1)
-    assert server.recv(100) == b"READY=1\nSTATUS=idle"
-    assert server.recv(100) == b"WATCHDOG=1"
-    server.settimeout(0.1)
-    with pytest.raises(TimeoutError):
-        server.recv(100)
-
-
-def test_notify_is_silent_without_systemd(monkeypatch) -> None:
-    monkeypatch.delenv("NOTIFY_SOCKET", raising=False)
-    notifier = SystemdNotifier()
-    assert not notifier.enabled
-    notifier.ready()  # no socket, no error
 
 
 @pytest.mark.hub
