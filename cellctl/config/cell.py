@@ -17,7 +17,9 @@ from pydantic import Field, model_validator
 from cellctl.config import (
     DEFAULT_CELL,
     ConfigError,
+    NonNegative,
     Number,
+    Positive,
     Section,
     Text,
     Whole,
@@ -29,8 +31,6 @@ __all__ = ["DEFAULT_CELL", "CameraSection", "CellGeometry", "ConfigError", "Fing
            "GantrySection", "GripperSection", "MotionSection", "TraySection", "TrayGeometry",
            "load_cell", "parse_cell"]
 
-Positive = Annotated[Number, Field(gt=0)]
-NonNegative = Annotated[Number, Field(ge=0)]
 Triple = tuple[Number, Number, Number]
 NodeId = Annotated[Whole, Field(ge=1, le=127)]
 # OpenCV's ArUco dictionaries (cv2.aruco.DICT_*), named here so that a bridge can load the

@@ -20,7 +20,9 @@ from cellctl.config import (
     CONFIG_DIR,
     DEFAULT_CONTROLLER,
     ConfigError,
+    NonNegative,
     Number,
+    Positive,
     Section,
     Text,
     Whole,
@@ -39,8 +41,6 @@ DEPTH_COMPRESSIONS = ("none", "png", "zlib")     # JPEG would corrupt the height
 Compression = Literal["none", "png", "jpeg", "zlib"]
 DepthCompression = Literal["none", "png", "zlib"]
 
-Positive = Annotated[Number, Field(gt=0)]
-NonNegative = Annotated[Number, Field(ge=0)]
 Fraction = Annotated[Number, Field(ge=0, le=1)]
 Words = Annotated[tuple[Text, ...], Field(min_length=1)]
 
