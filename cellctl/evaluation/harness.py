@@ -469,6 +469,7 @@ class Evaluation:
                     for t_index, target in enumerate(targets)]
 
         results: list[tuple[CellResult, int, float]] = []
+        train_s = 0.0      # the trainings' own wall time, summed over the workers
         if pool is None:
             for task in fixed_tasks:
                 results.append(run_cell(cfg, task))
@@ -476,7 +477,9 @@ class Evaluation:
             for seed in cfg.seed_list:
                 for job in train_jobs[seed]:
                     bar.set_postfix_str(f"seed {seed}: training on {job[3]} samples")
-                    for task in learned_tasks(seed, job[3], train_bundle(*job)):
+                    bundle = train_bundle(*job)
+                    train_s += bundle[2]
+                    for task in learned_tasks(seed, job[3], bundle):
                         results.append(run_cell(cfg, task))
                         bar.update()
         else:
@@ -484,6 +487,7 @@ class Evaluation:
             waiting = {fut: key for key, fut in trainings.items()}
             for fut in as_completed(waiting):
                 seed, size = waiting[fut]
+                train_s += fut.result()[2]
                 cells += [pool.submit(run_cell, cfg, task)
                           for task in learned_tasks(seed, size, fut.result())]
             for fut in as_completed(cells):
@@ -491,6 +495,7 @@ class Evaluation:
                 bar.update()
         bar.close()
         self.timings[f"{food}.train_and_attempts_s"] = time.perf_counter() - t1
+        self.timings[f"{food}.trainings_s"] = train_s
         cells_out = sorted((c for c, _, _ in results),
                            key=lambda c: (c.seed, c.method, c.size, c.target_index,
                                           c.order_tol_pct))

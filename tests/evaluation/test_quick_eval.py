@@ -128,7 +128,7 @@ def test_success_is_judged_by_the_scales_not_by_predictions(quick, tmp_path, mon
 
 
 def test_a_finished_run_resumes_without_recomputing(quick, monkeypatch) -> None:
-    cfg, records, _ = quick
+    cfg, records, meta = quick
 
     def must_not_run(*args, **kwargs):
         raise AssertionError("a finished cell was recomputed")
@@ -139,8 +139,10 @@ def test_a_finished_run_resumes_without_recomputing(quick, monkeypatch) -> None:
     monkeypatch.setattr(harness, "run_attempts", must_not_run)
     monkeypatch.setattr(inprocess.InProcessCell, "__init__", must_not_run)
     monkeypatch.setattr(pipeline, "train_models", must_not_run)
-    records2, _ = Evaluation(cfg).run()
+    records2, meta2 = Evaluation(cfg).run()
     assert [r["successes"] for r in records2] == [r["successes"] for r in records]
+    # the trainings' time is the training's, not the resumed run's look at the bundle
+    assert meta["timings"]["coffee.trainings_s"] > 10 * meta2["timings"]["coffee.trainings_s"]
 
 
 def test_the_evaluation_runs_through_the_controller(tmp_path, monkeypatch) -> None:
