@@ -42,12 +42,10 @@ def run(args: argparse.Namespace) -> int:
     import_start = time.perf_counter()
     importlib.import_module("torch._dynamo")
     import_s = time.perf_counter() - import_start
-    start, cpu_start = time.perf_counter(), time.process_time()
     result = train_models(rgb, height, mass, TrainConfig(progress=sys.stderr.isatty()))
-    train_s = time.perf_counter() - start
-    cpu_s = time.process_time() - cpu_start
-    load = os.getloadavg()
     m = result.metrics
+    train_s, cpu_s = m["train_s"], m["train_cpu_s"]     # timed by train_models itself
+    load = os.getloadavg()
     print(f"training benchmark: {len(mass)} samples from {source}, torch threads "
           f"{torch.get_num_threads()}, {os.cpu_count()} CPUs, load average {load[0]:.2f}")
     print(f"  mass + {m['k_folds']} out-of-fold mass heads + EE + EE-OOF + RND + prior and "

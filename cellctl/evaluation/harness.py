@@ -487,9 +487,10 @@ class Evaluation:
             waiting = {fut: key for key, fut in trainings.items()}
             for fut in as_completed(waiting):
                 seed, size = waiting[fut]
-                train_s += fut.result()[2]
+                bundle = fut.result()
+                train_s += bundle[2]
                 cells += [pool.submit(run_cell, cfg, task)
-                          for task in learned_tasks(seed, size, fut.result())]
+                          for task in learned_tasks(seed, size, bundle)]
             for fut in as_completed(cells):
                 results.append(fut.result())
                 bar.update()
