@@ -48,7 +48,10 @@ log = logging.getLogger("training")
 
 R_PENALTY = 0.3      # weight of mean(r^2) against the normalised mass MSE
 NOISE_N0 = 50        # samples at which the noise head gets half its say
-GATE_N0 = 10         # validation samples at which the correction's gate is halved
+# validation samples at which the correction's gate is halved: they come from the training
+# grasps' own tray states, so they vouch for little about the later ones the cell serves
+# (docs/models.md, "Correction")
+GATE_N0 = 200
 # footprint and hold-height scales tried around the datasheet (0.7-1.43), and how far the
 # data must pull before they move (log-normal prior)
 GEOMETRY_GRID = tuple(float(v) for v in np.exp(np.linspace(np.log(0.7), np.log(1 / 0.7), 9)))
@@ -127,7 +130,8 @@ def shrunk_gate(prior: np.ndarray, r: np.ndarray, mass: np.ndarray, noise_var: f
     part James-Stein: g (1 - se^2 / g^2)+, se from the out-of-fold noise variance of the
     prior over all samples, steadier than a few validation residuals) and by
     n_val / (n_val + GATE_N0): the validation grasps come from the same tray states as the
-    training ones, so a handful of them proves little about later states. In [0, 1]."""
+    training ones, so even a few dozen of them prove little about later states (10 of 50
+    samples open it to at most 0.05, 40 of 200 to 0.17, 200 of 1000 to 0.5). In [0, 1]."""
     x = prior * r
     sxx = float(x @ x)
     if len(mass) < 3 or sxx <= 1e-12:

@@ -250,17 +250,22 @@ def test_the_prior_takes_the_gripper_datasheet_from_cell_toml():
 
 
 def test_the_correction_gate_opens_only_on_evidence():
-    from cellctl.training.physics import shrunk_gate
+    from cellctl.training.physics import GATE_N0, shrunk_gate
 
     rng = np.random.default_rng(0)
-    prior = rng.uniform(20, 60, 40)
-    r = rng.normal(0, 0.1, 40)
-    helps = prior * (1 + r) + rng.normal(0, 1, 40)        # the correction is right
-    useless = prior + rng.normal(0, 1, 40)                 # it is noise
-    assert shrunk_gate(prior, r, helps, 1.0) > 0.7
-    assert shrunk_gate(prior[:4], r[:4], helps[:4], 1.0) < 0.3   # 4 grasps prove little
-    assert shrunk_gate(prior, r, useless, 1.0) < 0.2
-    assert shrunk_gate(prior, np.zeros(40), helps, 1.0) == 0.0
+    n = 400
+    prior = rng.uniform(20, 60, n)
+    r = rng.normal(0, 0.1, n)
+    helps = prior * (1 + r) + rng.normal(0, 1, n)         # the correction is right
+    useless = prior + rng.normal(0, 1, n)                  # it is noise
+    # a right correction opens as far as its validation grasps vouch for it
+    assert shrunk_gate(prior, r, helps, 1.0) > 0.6
+    assert shrunk_gate(prior, r, helps, 1.0) < 1.1 * n / (n + GATE_N0)
+    # the validation split of 50 and of 200 samples (10 and 40 grasps) prove little
+    assert shrunk_gate(prior[:10], r[:10], helps[:10], 1.0) < 1.1 * 10 / (10 + GATE_N0)
+    assert shrunk_gate(prior[:40], r[:40], helps[:40], 1.0) < 0.2
+    assert shrunk_gate(prior, r, useless, 1.0) < 0.1
+    assert shrunk_gate(prior, np.zeros(n), helps, 1.0) == 0.0
 
 
 def test_the_surface_noise_fit_recovers_where_grasps_scatter():
