@@ -131,7 +131,8 @@ def shrunk_gate(prior: np.ndarray, r: np.ndarray, mass: np.ndarray, noise_var: f
     prior over all samples, steadier than a few validation residuals) and by
     n_val / (n_val + GATE_N0): the validation grasps come from the same tray states as the
     training ones, so even a few dozen of them prove little about later states (10 of 50
-    samples open it to at most 0.05, 40 of 200 to 0.17, 200 of 1000 to 0.5). In [0, 1]."""
+    samples open it to about 0.05 at most, 40 of 200 to 0.17, 200 of 1000 to 0.5: the
+    least-squares g can exceed 1 before the clip). In [0, 1]."""
     x = prior * r
     sxx = float(x @ x)
     if len(mass) < 3 or sxx <= 1e-12:
